@@ -1,0 +1,3 @@
+from busride.cli import main
+
+raise SystemExit(main())
