@@ -24,7 +24,9 @@ class ZenohSection:
 @dataclass
 class FleetSection:
     name: str = "demo"                        # fleet key chunk: busride/v1/<name>/...
-    shard: str = ""                           # key expression this worker takes; "" = the whole fleet
+    # Key expressions this worker takes (e.g. ["busride/v1/sg/$*0/**", "busride/v1/sg/$*5/**"] for
+    # buses whose id ends in 0 or 5); empty = the whole fleet.
+    shard: list[str] = field(default_factory=list)
 
 
 @dataclass
