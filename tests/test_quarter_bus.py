@@ -1,0 +1,117 @@
+"""The paper's quarter-bus: natural frequencies vs the paper, response vs the analytic transfer function."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from pipeline.science import quarter_bus as qb
+from pipeline.science.quarter_bus import QuarterBusParams, seat_acceleration
+
+DX = 0.025
+
+
+def test_undamped_natural_frequencies_match_the_paper():
+    """Paper §3.1: 1.47 (sprung), 1.93 (seat), 10.14 Hz (unsprung), undamped."""
+    f_abs = qb.undamped_frequencies_hz(QuarterBusParams.from_absolute())
+    np.testing.assert_allclose(f_abs, [1.47, 1.93, 10.14], atol=0.015)
+    f_t6 = qb.undamped_frequencies_hz(QuarterBusParams.paper())
+    np.testing.assert_allclose(f_t6[:2], [1.47, 1.93], atol=0.005)
+    assert f_t6[2] == pytest.approx(10.04, abs=0.01)     # Table 6's rounded μ = 0.12 lowers the wheel hop
+
+
+def test_printed_mp_001_does_not_reproduce_the_seat_frequency():
+    f = qb.undamped_frequencies_hz(QuarterBusParams(m_p=0.01))
+    assert abs(f[1] - 1.93) > 0.15                        # 2.14 Hz: the table's 0.01 is a rounding
+
+
+def test_paper_damped_values_are_per_mass_estimates():
+    """Paper: damped 1.89 (seat), 1.26 (sprung), 10.14 Hz (unsprung; tyre damping ignored)."""
+    d = qb.paper_damped_frequencies_hz(QuarterBusParams.from_absolute())
+    assert d["seat"] == pytest.approx(1.89, abs=0.01)
+    assert d["sprung"] == pytest.approx(1.26, abs=0.01)
+    assert d["unsprung"] == pytest.approx(10.14, abs=0.015)
+    # … and they are NOT the coupled damped eigenfrequencies (the unsprung mode is heavily damped).
+    coupled = qb.coupled_damped_frequencies_hz(QuarterBusParams.from_absolute())
+    assert abs(coupled.max() - 10.14) > 3.0
+
+
+def test_transfer_function_matches_state_space():
+    p = QuarterBusParams.paper()
+    a, b, c = p.matrices()
+    for f in (0.3, 1.5, 2.0, 7.0, 25.0):
+        s = 2j * np.pi * f
+        assert qb.transfer_function(p, f) == pytest.approx(c @ np.linalg.solve(s * np.eye(6) - a, b), rel=1e-10)
+
+
+@pytest.mark.parametrize("freq_hz", [0.8, 1.5, 1.93, 4.0, 10.0])
+def test_sinusoidal_steady_state_matches_analytic_transfer_function(freq_hz):
+    p = QuarterBusParams.paper()
+    v, fs, amp = 10.0, 800.0, 0.001
+    wl = v / freq_hz
+    x = np.arange(int(round(300 / DX)) + 1) * DX
+    acc = seat_acceleration(amp * np.sin(2 * np.pi * x / wl), DX, v, fs, p)
+    t = np.arange(acc.size) / fs
+    sel = t > 12.0                                        # transients decayed (slowest mode τ < 1 s)
+    basis = np.c_[np.sin(2 * np.pi * freq_hz * t), np.cos(2 * np.pi * freq_hz * t)][sel]
+    cs, cc = np.linalg.lstsq(basis, acc[sel], rcond=None)[0]
+    measured = cs + 1j * cc                               # amplitude·e^{jφ} of the response to sin
+    expected = qb.transfer_function(p, freq_hz) * np.sinc(p.tyre_base_m / wl) * amp
+    assert abs(measured) == pytest.approx(abs(expected), rel=3e-3)
+    assert np.angle(measured / expected) == pytest.approx(0.0, abs=3e-3)
+
+
+def test_tyre_moving_average_any_spacing():
+    """A 304 mm average is 12.16 samples at 25 mm: the exact box average of a sinusoid is sinc(B/λ)."""
+    from pipeline.science.smoothing import box_average_at
+    wl = 0.9
+    x = np.arange(4001) * DX
+    xq = np.linspace(5.0, 90.0, 777)
+    got = box_average_at(np.sin(2 * np.pi * x / wl), DX, 0.304, xq)
+    np.testing.assert_allclose(got, np.sinc(0.304 / wl) * np.sin(2 * np.pi * xq / wl), atol=3e-3)
+    # and exactly the mean of the piecewise-linear profile over the window (fine quadrature)
+    p = np.sin(2 * np.pi * x / wl)
+    for xc in xq[::97]:
+        u = np.linspace(xc - 0.152, xc + 0.152, 20001)
+        assert got[np.searchsorted(xq, xc)] == pytest.approx(np.trapezoid(np.interp(u, x, p), u) / 0.304, abs=1e-8)
+
+
+def test_zero_profile_gives_zero_and_linearity():
+    x = np.arange(int(round(200 / DX)) + 1) * DX
+    assert np.all(seat_acceleration(np.zeros_like(x), DX, 12.0) == 0.0)
+    assert np.abs(seat_acceleration(5.0 + 0.03 * x, DX, 12.0)).max() < 1e-9   # constant grade: no vibration
+    rng = np.random.default_rng(1)
+    p1, p2 = (np.cumsum(rng.normal(size=x.size)) * 1e-4 for _ in range(2))
+    a = seat_acceleration(2 * p1 - 3 * p2, DX, 12.0)
+    b = 2 * seat_acceleration(p1, DX, 12.0) - 3 * seat_acceleration(p2, DX, 12.0)
+    np.testing.assert_allclose(a, b, atol=1e-12 * np.abs(a).max())
+
+
+def test_batch_equals_single():
+    x = np.arange(int(round(150 / DX)) + 1) * DX
+    rng = np.random.default_rng(2)
+    ps = np.cumsum(rng.normal(size=(3, x.size)), axis=1) * 1e-4
+    batch = seat_acceleration(ps, DX, 9.0)
+    for i in range(3):
+        np.testing.assert_allclose(batch[i], seat_acceleration(ps[i], DX, 9.0), rtol=1e-12, atol=1e-15)
+
+
+def test_time_base_covers_the_profile():
+    x = np.arange(int(round(100 / DX)) + 1) * DX
+    acc = seat_acceleration(np.zeros_like(x), DX, 10.0, fs_hz=200.0)
+    assert acc.size == 100 / 10.0 * 200 + 1
+
+
+@pytest.mark.parametrize("kw, msg", [
+    (dict(speed_mps=0.0), "speed"), (dict(speed_mps=-3.0), "speed"), (dict(fs_hz=0.0), "sampling"),
+])
+def test_bad_arguments(kw, msg):
+    args = dict(elev_m=np.zeros(100), dx_m=DX, speed_mps=10.0)
+    args.update(kw)
+    with pytest.raises(ValueError, match=msg):
+        seat_acceleration(**args)
+
+
+def test_nan_profile_rejected():
+    with pytest.raises(ValueError, match="NaN"):
+        seat_acceleration(np.array([0.0, np.nan, 0.0]), DX, 10.0)
