@@ -115,3 +115,47 @@ def test_bad_arguments(kw, msg):
 def test_nan_profile_rejected():
     with pytest.raises(ValueError, match="NaN"):
         seat_acceleration(np.array([0.0, np.nan, 0.0]), DX, 10.0)
+
+
+def _sine(length_m, wl, amp=0.001, dx=DX):
+    x = np.arange(int(round(length_m / dx)) + 1) * dx
+    return amp * np.sin(2 * np.pi * x / wl)
+
+
+@pytest.mark.parametrize("freq_hz", [1.0, 2.0, 5.0])
+def test_bri_of_sinusoid_matches_analytic_weighted_rms(freq_hz):
+    """BRI = |H(f)|·sinc(B/λ)·A·|W_k(f)|/√2, with the standard's analogue W_k as reference."""
+    from pipeline.science.wk import wk_response
+    p = QuarterBusParams.paper()
+    v = 10.0
+    wl = v / freq_hz
+    res = qb.ride_intervals(_sine(400.0, wl), DX, v, 100.0, p, fs_hz=400.0)
+    expected = abs(qb.transfer_function(p, freq_hz) * np.sinc(p.tyre_base_m / wl) * wk_response(freq_hz)) * 0.001 / np.sqrt(2)
+    got = np.array([r.bri_m_s2 for r in res])
+    np.testing.assert_allclose(got, expected, rtol=0.015)     # digital W_k within 0.1 dB, whole periods
+    assert [(r.start_m, r.end_m) for r in res] == [(0, 100), (100, 200), (200, 300), (300, 400)]
+
+
+def test_run_in_removes_the_start_transient():
+    """A sinusoid's point reflection is its own past, so with the run-in the first interval is in
+    steady state; starting at rest (run_in_s = 0) it is not."""
+    p = QuarterBusParams.paper()
+    v, wl = 15.0, 15.0 / 1.47                     # excite the lightly damped sprung mode
+    h = _sine(200.0, wl)
+    with_run_in = qb.ride_intervals(h, DX, v, 100.0, p, run_in_s=6.0)
+    at_rest = qb.ride_intervals(h, DX, v, 100.0, p, run_in_s=0.0)
+    steady = with_run_in[1].bri_m_s2
+    assert with_run_in[0].bri_m_s2 == pytest.approx(steady, rel=0.01)
+    assert abs(at_rest[0].bri_m_s2 / steady - 1) > 0.02
+    assert at_rest[1].bri_m_s2 == pytest.approx(steady, rel=0.01)
+
+
+def test_bri_batch_shapes_and_consistency():
+    rng = np.random.default_rng(3)
+    x = np.arange(int(round(200 / DX)) + 1) * DX
+    ps = np.cumsum(rng.normal(size=(2, x.size)), axis=1) * 1e-4
+    edges = np.array([0.0, 100.0, 200.0])
+    out = qb.bri_batch(ps, DX, np.array([8.0, 14.0]), edges)
+    assert out.shape == (2, 2, 2)
+    single = qb.ride_intervals(ps[1], DX, 14.0, 100.0)
+    assert [r.bri_m_s2 for r in single] == pytest.approx(out[1, 1])
