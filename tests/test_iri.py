@@ -152,3 +152,27 @@ def test_bad_spacing_and_start():
         iri_intervals(np.zeros(100), 0.0)
     with pytest.raises(ValueError, match="start index"):
         iri_intervals(np.zeros(100), DX, start_index=500)
+
+
+# Published state-transition coefficients of the golden car (Sayers 1995, TRR 1501, and ASTM E1926's
+# program; widely reproduced in public IRI implementations) for dx = 0.25 m, and the same for 0.1 m.
+ST250 = [[0.9966071, 0.01091514, -0.002083274, 0.0003190145],
+         [-0.5563044, 0.9438768, -0.8324718, 0.05064701],
+         [0.02153176, 0.002126763, 0.7508714, 0.008221888],
+         [3.335013, 0.3376467, -39.12762, 0.4347564]]
+PR250 = [0.005476107, 1.388776, 0.2275968, 35.79262]
+ST100 = [[0.9994014, 0.004442351, 0.0002188854, 5.72179e-05],
+         [-0.2570548, 0.975036, 0.007966216, 0.02458427],
+         [0.003960378, 0.0003814527, 0.9548048, 0.004055587],
+         [1.687312, 0.1638951, -19.34264, 0.7948701]]
+PR100 = [0.0003793992, 0.2490886, 0.04123478, 17.65532]
+
+
+@pytest.mark.parametrize("dx, st, pr", [(0.25, ST250, PR250), (0.1, ST100, PR100)])
+def test_exact_discretisation_reproduces_published_st_pr(dx, st, pr):
+    from pipeline.science._lti import discretise
+    a, b = iri.golden_car_matrices()
+    phi, gamma, _ = discretise(a, b, dx / iri.SPEED_MPS)
+    # 7 printed digits (the originals were single precision): 1e-6 relative to the matrix scale.
+    np.testing.assert_allclose(phi, st, rtol=1e-6, atol=1e-6)
+    np.testing.assert_allclose(gamma, pr, rtol=1e-6, atol=1e-6)

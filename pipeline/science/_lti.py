@@ -5,9 +5,10 @@ Both the golden car (IRI) and the quarter-bus are small linear time-invariant sy
 the recursion not as a Python loop but as a bank of first-order complex IIR filters: diagonalising
 the state-transition matrix ``Φ = V Λ V⁻¹`` turns ``x[k+1] = Φ x[k] + …`` into independent scalar
 recursions ``w_i[k+1] = λ_i w_i[k] + …`` that :func:`scipy.signal.lfilter` runs in C over the whole
-signal (and over many signals at once along the leading axes). A first-order section per mode is
-numerically benign even when the poles sit very close to z = 1 (they do: ω·dt ≈ 10⁻³), which a
-single high-order transfer-function polynomial would not be.
+signal (and over many signals at once along the leading axes) — each conjugate pair as one real
+biquad, summed in parallel. Low-order parallel sections are numerically benign even when the poles
+sit very close to z = 1 (they do: ω·dt ≈ 10⁻³), which a single high-order transfer-function
+polynomial would not be.
 """
 
 from __future__ import annotations
@@ -81,15 +82,37 @@ class ModalSimulator:
         keep = np.array(keep)
         return cls(lam[keep], g0[keep], g1[keep], cv[keep] * np.array(weight), shift)
 
+    def sections(self) -> list[tuple[np.ndarray, np.ndarray]]:
+        """Real parallel sections (b, a): one biquad per conjugate pair, first order per real mode.
+
+        For a kept complex mode the pair's contribution 2·Re(c·(n0 + n1 z⁻¹)/(1 − λ z⁻¹)) is the
+        real biquad [2Re(c n0), 2Re(c n1 − c n0 λ̄), −2Re(c n1 λ̄)] / [1, −2Re λ, |λ|²]; running real
+        biquads is 2–3× faster than complex first-order filters and as accurate in double precision.
+        """
+        out = []
+        for lam, g0, g1, cw in zip(self.lam, self.g0, self.g1, self.cw):
+            n0, n1 = (g0, 0.0) if self.shift else (g1, g0)
+            if abs(lam.imag) <= 1e-12:                      # real mode (weight 1)
+                out.append((np.array([(cw * n0).real, (cw * n1).real]), np.array([1.0, -lam.real])))
+                continue
+            c = cw / 2.0                                    # cw holds 2·c for a pair
+            lc = np.conj(lam)
+            b = 2.0 * np.array([(c * n0).real, (c * n1 - c * n0 * lc).real, (-c * n1 * lc).real])
+            out.append((b, np.array([1.0, -2.0 * lam.real, abs(lam) ** 2])))
+        return out
+
     def run(self, u: np.ndarray) -> np.ndarray:
         """Simulate along the last axis; leading axes are independent signals (vectorised)."""
         u = np.asarray(u, float)
         y = np.zeros(u.shape, float)
-        for lam, g0, g1, cw in zip(self.lam, self.g0, self.g1, self.cw):
-            if self.shift:
-                # x[k+1] = Σ_{m<=k} λ^{k-m} (g0 u[m] + g1 u[m+1]); only ZOH (g1 = 0) is used here.
-                w = lfilter([g0], [1.0, -lam], u, axis=-1)
-            else:
-                w = lfilter([g1, g0], [1.0, -lam], u, axis=-1)
-            y += (cw * w).real
+        for b, a in self._sections:
+            y += lfilter(b, a, u, axis=-1)
         return y
+
+    @property
+    def _sections(self) -> list[tuple[np.ndarray, np.ndarray]]:
+        cached = self.__dict__.get("_sections_cache")
+        if cached is None:
+            cached = self.sections()
+            object.__setattr__(self, "_sections_cache", cached)
+        return cached

@@ -1,0 +1,69 @@
+"""Throughput of the road models, against raw scipy baselines measured in the same run.
+
+* IRI: km of profile per second (25 mm spacing), vs a raw ``lfilter`` of a 4th-order IIR over the
+  same number of samples (the least any golden-car implementation has to do).
+* Quarter-bus: bus-seconds simulated per CPU-second at 400 Hz — profile smoothing at x = v·t,
+  exact 6-state simulation and the W_k weighting for BRI — for 1 bus and for a batch of buses,
+  vs raw ``lfilter`` (6th order) + ``sosfilt`` (W_k, 4 sections) over the same samples.
+
+Run: ``PYTHONPATH=. python bench/bench_science.py [--km 20] [--buses 64]`` (short by default).
+"""
+
+from __future__ import annotations
+
+import argparse
+import time
+
+import numpy as np
+from scipy.signal import lfilter, sosfilt
+
+from pipeline.science.iri import iri_intervals
+from pipeline.science.iso8608 import generate_profile
+from pipeline.science.quarter_bus import bri_batch
+from pipeline.science.wk import wk_sos
+
+
+def _best(fn, repeat: int = 3) -> float:
+    best = float("inf")
+    for _ in range(repeat):
+        t0 = time.process_time()
+        fn()
+        best = min(best, time.process_time() - t0)
+    return max(best, 1e-9)
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--km", type=float, default=20.0, help="profile length for the IRI benchmark (default 20 km)")
+    ap.add_argument("--buses", type=int, default=64, help="batch size for the quarter-bus batch run (default 64)")
+    ap.add_argument("--length", type=float, default=500.0, help="profile length per bus in m (default 500)")
+    ap.add_argument("--speed-kmh", type=float, default=40.0)
+    args = ap.parse_args()
+    dx, fs = 0.025, 400.0
+
+    elev = generate_profile(args.km * 1000, dx, "B", seed=1)
+    t_iri = _best(lambda: iri_intervals(elev, dx))
+    b, a = np.poly(np.full(4, 0.999)), np.poly(np.full(4, 0.99))
+    t_raw = _best(lambda: lfilter(b[:1], a, elev))
+    print(f"IRI: {args.km / t_iri:,.0f} km of profile per CPU-second ({elev.size:,} samples at {dx} m); "
+          f"raw 4th-order lfilter on the same samples: {args.km / t_raw:,.0f} km/s; ratio {t_raw / t_iri:.2f}")
+
+    v = args.speed_kmh / 3.6
+    edges = np.array([0.0, 100.0, 200.0, 300.0, 400.0, args.length])
+    sos = wk_sos(fs)
+    b6, a6 = np.poly(np.full(6, 0.999)), np.poly(np.full(6, 0.99))
+    for n_bus in (1, args.buses):
+        profs = generate_profile(args.length, dx, gd_n0=np.full(n_bus, 64e-6), seed=2, count=n_bus)
+        bri_batch(profs[:1], dx, v, edges, fs)          # warm the W_k design and discretisation caches
+        t_sim = _best(lambda: bri_batch(profs, dx, v, edges, fs), repeat=2)
+        n_t = int(args.length / v * fs) + 1
+        raw_in = np.random.default_rng(0).normal(size=(n_bus, n_t))
+        t_raw = _best(lambda: sosfilt(sos, lfilter(b6[:1], a6, raw_in, axis=-1), axis=-1), repeat=2)
+        bus_s = n_bus * args.length / v
+        print(f"quarter-bus + W_k BRI, {n_bus} bus(es) at {args.speed_kmh:g} km/h, {fs:g} Hz: "
+              f"{bus_s / t_sim:,.0f} bus-s per CPU-s (goal ≥ 1,000); raw lfilter(6)+sosfilt(W_k) on the same "
+              f"samples: {bus_s / t_raw:,.0f} bus-s/s; ratio {t_raw / t_sim:.2f}")
+
+
+if __name__ == "__main__":
+    main()
