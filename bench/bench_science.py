@@ -7,6 +7,8 @@
   vs raw ``lfilter`` (6th order) + ``sosfilt`` (W_k, 4 sections) over the same samples.
 
 Run: ``PYTHONPATH=. python bench/bench_science.py [--km 20] [--buses 64]`` (short by default).
+``--transient`` instead measures the start-up transient policy (docs/science.md): BRI of a 100 m
+piece simulated alone (at rest / with the run-in) against the same 100 m inside a longer run.
 """
 
 from __future__ import annotations
@@ -32,13 +34,33 @@ def _best(fn, repeat: int = 3) -> float:
     return max(best, 1e-9)
 
 
+def transient_study(n_profiles: int = 48) -> None:
+    dx = 0.025
+    h = generate_profile(400.0, dx, gd_n0=np.full(n_profiles, 64e-6), seed=5, count=n_profiles)
+    piece = h[:, int(200 / dx):int(300 / dx) + 1]
+    print(f"{n_profiles} class-B profiles; BRI error of the 200-300 m piece simulated alone vs inside 0-400 m")
+    for v_kmh in (20, 40, 60, 80):
+        v = v_kmh / 3.6
+        truth = bri_batch(h, dx, v, np.array([0.0, 200.0, 300.0]), run_in_s=8.0)[:, 0, 1]
+        out = []
+        for name, run_in in (("at rest", 0.0), ("run-in 4 s", 4.0)):
+            e = bri_batch(piece, dx, v, np.array([0.0, 100.0]), run_in_s=run_in)[:, 0, 0] / truth - 1
+            out.append(f"{name}: mean {100 * e.mean():+.1f} ± {100 * e.std() / np.sqrt(e.size):.1f} %, "
+                       f"RMS {100 * np.sqrt(np.mean(e ** 2)):.1f} %")
+        print(f"  {v_kmh} km/h  " + ";  ".join(out))
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--km", type=float, default=20.0, help="profile length for the IRI benchmark (default 20 km)")
     ap.add_argument("--buses", type=int, default=64, help="batch size for the quarter-bus batch run (default 64)")
     ap.add_argument("--length", type=float, default=500.0, help="profile length per bus in m (default 500)")
     ap.add_argument("--speed-kmh", type=float, default=40.0)
+    ap.add_argument("--transient", action="store_true", help="measure the start-up transient policy instead")
     args = ap.parse_args()
+    if args.transient:
+        transient_study()
+        return
     dx, fs = 0.025, 400.0
 
     elev = generate_profile(args.km * 1000, dx, "B", seed=1)
