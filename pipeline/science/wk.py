@@ -38,7 +38,7 @@ from scipy import optimize, signal
 __all__ = [
     "F1", "F2", "F3", "F4", "F5", "F6", "Q1", "Q2", "Q4", "Q5", "Q6",
     "wk_response", "wk_sos", "WkFilter", "weight", "resample_uniform", "band_frequencies",
-    "MIN_FS_HZ", "SETTLE_S", "MAX_GAP_FACTOR",
+    "is_uniform", "MIN_FS_HZ", "SETTLE_S", "MAX_GAP_FACTOR", "DC_WINDOW_S",
 ]
 
 # ISO 2631-1 Annex A, Table A.2 parameters for W_k.
@@ -56,8 +56,13 @@ MIN_FS_HZ = 100.0
 # (white input) is the share of the impulse response's energy beyond t. That share falls below
 # 1e-5 (0.3 % in RMS) at t = 1.96-1.97 s for every fs from 100 to 1500 Hz (`_settle_time`); the
 # slowest mode is the 0.4 Hz Butterworth high-pass (τ = 1/(ζ ω1) = 0.563 s). A constant offset
-# (gravity, bias) is removed at once by starting from the first sample's steady state.
+# (gravity, bias) is removed at once by starting from the steady state of the initial level.
 SETTLE_S = 2.0
+
+# After a reset the filter starts from the steady state of the signal's level, estimated as the
+# mean of the first 0.25 s (or of the whole first block if shorter): one sample would inject its own
+# noise as a fake step, the mean leaves σ/√n of it (≈ 7 % of σ at 750 Hz) and still removes gravity.
+DC_WINDOW_S = 0.25
 
 # resample_uniform refuses to interpolate across a gap longer than this many nominal sample
 # intervals.
@@ -185,9 +190,9 @@ class WkFilter:
 
     State (``zi``, shape (n_sections, n_streams, 2)) is carried between ``process`` calls, so
     filtering in blocks equals filtering the whole record at once. ``reset(streams)`` (after a
-    gap) forgets the past; the next block then starts from the steady state of its own first
-    sample, which removes the step transient a constant offset (gravity, sensor bias) would ring
-    with. The past's dynamic part is still unknown, so exclude ``settle_s`` seconds after a reset.
+    gap) forgets the past; the next block then starts from the steady state of its initial level
+    (mean of its first ``DC_WINDOW_S``), which removes the step transient a constant offset
+    (gravity, sensor bias) would ring with. The past's dynamic part is still unknown, so exclude ``settle_s`` seconds after a reset.
     """
 
     settle_s: float = SETTLE_S
@@ -219,20 +224,29 @@ class WkFilter:
             return x[0].copy() if one_d else x.copy()
         if self._fresh.any():
             f = self._fresh
-            self._zi[:, f, :] = _zi_unit(self.fs)[:, None, :] * x[f, 0][None, :, None]
+            level = x[f, : _dc_len(self.fs, x.shape[1])].mean(axis=1)
+            self._zi[:, f, :] = _zi_unit(self.fs)[:, None, :] * level[None, :, None]
             self._fresh[:] = False
         y, self._zi = signal.sosfilt(self.sos, x, axis=1, zi=self._zi)
         return y[0] if one_d else y
 
 
+def _dc_len(fs: float, n: int) -> int:
+    return max(1, min(n, int(round(DC_WINDOW_S * fs))))
+
+
 def weight(x: np.ndarray, fs: float) -> np.ndarray:
-    """One-shot W_k of ``x`` (last axis is time), starting from the steady state of the first sample."""
+    """One-shot W_k of ``x`` (last axis is time), starting from the steady state of its initial level.
+
+    Equals ``WkFilter(fs, ...).process`` of the same record in blocks whose first block holds at
+    least ``DC_WINDOW_S`` seconds.
+    """
     x = np.asarray(x, dtype=float)
     if x.shape[-1] == 0:
         return x.copy()
     sos = wk_sos(fs)
     zu = _zi_unit(float(fs))  # (n_sections, 2)
-    x0 = x[..., 0]
+    x0 = x[..., : _dc_len(float(fs), x.shape[-1])].mean(axis=-1)
     zi = zu.reshape((zu.shape[0],) + (1,) * x0.ndim + (2,)) * x0[None, ..., None]
     y, _ = signal.sosfilt(sos, x, axis=-1, zi=zi)
     return y
