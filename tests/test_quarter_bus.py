@@ -159,3 +159,36 @@ def test_bri_batch_shapes_and_consistency():
     assert out.shape == (2, 2, 2)
     single = qb.ride_intervals(ps[1], DX, 14.0, 100.0)
     assert [r.bri_m_s2 for r in single] == pytest.approx(out[1, 1])
+
+
+def test_positions_api_equals_constant_speed_and_handles_stops():
+    rng = np.random.default_rng(7)
+    x = np.arange(int(round(120 / DX)) + 1) * DX
+    p = np.cumsum(rng.normal(size=x.size)) * 1e-4
+    v, fs = 11.0, 400.0
+    const = seat_acceleration(p, DX, v, fs)
+    pos = v * np.arange(const.size) / fs
+    np.testing.assert_allclose(qb.seat_acceleration_at(p, DX, pos, fs), const, rtol=1e-9, atol=1e-12)
+    # Pull away from a stop at 1 m/s²: starts at rest (no run-in), stays finite, then vibrates.
+    t = np.arange(int(12 * fs)) / fs
+    acc = qb.seat_acceleration_at(p, DX, 0.5 * t**2, fs)
+    assert acc.shape == t.shape and np.all(np.isfinite(acc)) and abs(acc[0]) < 1e-6
+    assert np.sqrt(np.mean(acc[-800:] ** 2)) > 10 * np.sqrt(np.mean(acc[:40] ** 2))
+    with pytest.raises(ValueError, match="decrease"):
+        qb.seat_acceleration_at(p, DX, np.array([0.0, 1.0, 0.5]), fs)
+
+
+def test_streaming_blocks_equal_one_shot():
+    rng = np.random.default_rng(8)
+    x = np.arange(int(round(100 / DX)) + 1) * DX
+    profs = np.cumsum(rng.normal(size=(3, x.size)), axis=1) * 1e-4
+    fs = 400.0
+    pos = 10.0 * np.arange(3000) / fs
+    zr = np.stack([qb.road_input(pr, DX, pos) for pr in profs])
+    one = qb.SeatVibration(fs, 3).process(zr)
+    stream = qb.SeatVibration(fs, 3)
+    parts = [stream.process(zr[:, a:b]) for a, b in ((0, 1), (1, 700), (700, 701), (701, 3000))]
+    np.testing.assert_allclose(np.concatenate(parts, axis=1), one, rtol=1e-10, atol=1e-13)
+    # at rest on its first sample: equals the at-rest batch simulation of the same positions
+    ref = qb.seat_acceleration_at(profs[1], DX, pos, fs, run_in_s=0.0)
+    assert np.abs(one[1] - ref).max() < 0.05 * np.abs(ref).max()   # differs only by the grade ramp policy

@@ -267,7 +267,8 @@ def _model_calibration(args: argparse.Namespace):
                                  f"seed {args.seed}, fs={args.fs:g} Hz"),
                          bus_type=params.name)
     except ValueError as exc:
-        raise UserError(str(exc)) from None
+        raise UserError(f"{exc}: {args.profiles} profile(s) × {int(len(bri) / max(len(speeds), 1))} interval(s) per "
+                        f"speed; raise --profiles or --length") from None
 
 
 def _bin_width(speeds: list[float]) -> float:
@@ -361,7 +362,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     p.add_argument("profile", metavar="PROFILE", help="profile file (distance_m, elevation_m)")
     p.add_argument("--interval", type=float, default=100.0, help="interval length in m (default 100)")
     p.add_argument("--start", type=float, default=None, metavar="M",
-                   help="chainage (m, the file's distance) where the first interval starts (default: the first station); "
+                   help="chainage (m, the file's distance) where the first interval starts, rounded to the nearest station (default: the first station); "
                         "the car still runs from the first station")
     p.add_argument("--smoothing", choices=("exact", "astm"), default="exact",
                    help="250 mm moving average: 'exact' = exactly 250 mm for any spacing (default); 'astm' = the "

@@ -33,6 +33,7 @@ from dataclasses import dataclass, replace
 from functools import lru_cache
 
 import numpy as np
+from scipy.signal import lfilter
 
 from pipeline.science._lti import ModalSimulator, discretise
 from pipeline.science.iri import bin_means, interval_edges, iri_intervals
@@ -152,22 +153,40 @@ def _with_run_in(elev: np.ndarray, dx_m: float, run_in_m: float) -> tuple[np.nda
 
 def _simulate(elev: np.ndarray, dx_m: float, speed_mps: float, fs_hz: float, params: QuarterBusParams,
               run_in_s: float) -> tuple[np.ndarray, np.ndarray, int]:
-    """z̈_p for profile(s) elev (..., n): returns (x positions incl. run-in, acc (..., nt), n run-in samples)."""
+    """Constant speed: z̈_p for profile(s) elev (..., n) from the first station to the last."""
     length = (elev.shape[-1] - 1) * dx_m
-    ext, m = _with_run_in(elev, dx_m, speed_mps * run_in_s)
+    x = speed_mps * np.arange(int(np.floor(length / speed_mps * fs_hz + 1e-9)) + 1) / fs_hz
+    return _simulate_positions(elev, dx_m, x, fs_hz, params, run_in_s)
+
+
+def _simulate_positions(elev: np.ndarray, dx_m: float, x_m: np.ndarray, fs_hz: float, params: QuarterBusParams,
+                        run_in_s: float) -> tuple[np.ndarray, np.ndarray, int]:
+    """z̈_p at bus positions x_m (m from the first station, one per 1/fs): returns
+    (positions incl. run-in, acc (..., nt incl. run-in), number of run-in samples)."""
+    v0 = (x_m[1] - x_m[0]) * fs_hz if x_m.size > 1 else 0.0        # speed at the start
+    n_lead = int(np.floor(run_in_s * fs_hz + 1e-9)) if v0 > 0 else 0  # a bus at standstill is at rest
+    lead_x = x_m[0] - v0 * np.arange(n_lead, 0, -1) / fs_hz
+    missing = max(0.0, -(lead_x[0] if n_lead else 0.0))               # run-in before station 0: reflect
+    ext, m = _with_run_in(elev, dx_m, missing)
     lead_m = m * dx_m
-    n_lead = int(np.floor(lead_m / speed_mps * fs_hz + 1e-9))
-    k = np.arange(-n_lead, int(np.floor(length / speed_mps * fs_hz + 1e-9)) + 1)
-    x = speed_mps * k / fs_hz                       # bus position, m from the first station
+    if n_lead and lead_x[0] < -lead_m:                                # profile too short to reflect that far
+        keep = lead_x >= -lead_m - 1e-9
+        lead_x = lead_x[keep]
+        n_lead = int(keep.sum())
+    x = np.concatenate([lead_x, x_m])
     flat = ext.reshape(-1, ext.shape[-1])
     zr = np.stack([box_average_at(row, dx_m, params.tyre_base_m, x + lead_m) for row in flat])
-    # Start in the steady state of the initial grade (as the golden car's 11 m rule does): every
-    # mass rides the ramp z_r(0) + g·v·t with no relative motion, so subtracting that ramp leaves a
-    # zero-state problem and changes no acceleration. g = mean grade of the first 11 m.
-    init_m = min(11.0, (ext.shape[-1] - 1) * dx_m)
-    i11 = max(1, int(round(init_m / dx_m)))
-    grade = (flat[:, i11] - flat[:, 0]) / (i11 * dx_m)
-    zr -= zr[:, :1] + grade[:, None] * (x - x[0])[None, :]
+    # Start in the steady state of the initial grade at the initial speed (as the golden car's
+    # 11 m rule does): every mass rides the ramp z_r(0) + g·v0·t with no relative motion, so
+    # subtracting that ramp leaves a zero-state problem and changes no acceleration. g = mean
+    # grade of the 11 m from the first simulated position.
+    x_first = x[0] + lead_m
+    stations = np.arange(flat.shape[1], dtype=float)
+    init_m = max(min(11.0, (flat.shape[1] - 1) * dx_m - x_first), dx_m)
+    g = np.array([np.interp((x_first + init_m) / dx_m, stations, row) - np.interp(x_first / dx_m, stations, row)
+                  for row in flat]) / init_m
+    t = np.arange(x.size) / fs_hz
+    zr -= zr[:, :1] + g[:, None] * v0 * t[None, :]
     acc = _simulator(params, 1.0 / fs_hz).run(zr)
     return x, acc.reshape(elev.shape[:-1] + (x.size,)), n_lead
 
@@ -181,6 +200,75 @@ def seat_acceleration(elev_m: np.ndarray, dx_m: float, speed_mps: float, fs_hz: 
     _check(elev, dx_m, np.asarray(speed_mps, float), fs_hz)
     _, acc, n_lead = _simulate(elev, dx_m, float(speed_mps), fs_hz, params, run_in_s)
     return acc[..., n_lead:]
+
+
+def seat_acceleration_at(elev_m: np.ndarray, dx_m: float, x_m: np.ndarray, fs_hz: float = DEFAULT_FS_HZ,
+                         params: QuarterBusParams | None = None, run_in_s: float = DEFAULT_RUN_IN_S) -> np.ndarray:
+    """z̈_p (m/s²) for a bus whose position along the profile is ``x_m[k]`` at t = k/fs: any speed
+    history (accelerating, stopping). The model is time-invariant in *time*; only the road input
+    z_r(x(t)) changes. Starting at standstill (x_m[1] == x_m[0]) starts at rest, no run-in; a moving
+    start gets the run-in at the initial speed. A grade under a speed change gives the real g·a term."""
+    elev = np.asarray(elev_m, float)
+    x = np.asarray(x_m, float)
+    params = params or QuarterBusParams.paper()
+    _check(elev, dx_m, np.array([1.0]), fs_hz)
+    if x.ndim != 1 or x.size < 2 or not np.all(np.isfinite(x)):
+        raise ValueError("positions must be a finite 1-D array of at least 2 samples")
+    if np.any(np.diff(x) < 0):
+        raise ValueError(f"positions must not decrease (sample {int(np.argmax(np.diff(x) < 0)) + 1})")
+    _, acc, n_lead = _simulate_positions(elev, dx_m, x, fs_hz, params, run_in_s)
+    return acc[..., n_lead:]
+
+
+def road_input(elev_m: np.ndarray, dx_m: float, x_m: np.ndarray, params: QuarterBusParams | None = None) -> np.ndarray:
+    """The tyre's road input z_r at positions x_m: the profile's exact 304 mm box average."""
+    params = params or QuarterBusParams.paper()
+    return box_average_at(np.asarray(elev_m, float), dx_m, params.tyre_base_m, np.asarray(x_m, float))
+
+
+class SeatVibration:
+    """Streaming quarter-bus for ``n_streams`` buses at one rate: road input z_r blocks in, z̈_p out.
+
+    State is carried between ``process`` calls (blocks equal one-shot). Each stream starts at rest
+    on its first input sample (a bus pulling away from a stop); ``reset(streams)`` restarts one.
+    Feed it ``road_input(profile, dx, positions)`` for the positions the bus reaches in the block.
+    """
+
+    def __init__(self, fs_hz: float, n_streams: int = 1, params: QuarterBusParams | None = None) -> None:
+        if not (fs_hz > 0) or n_streams < 1:
+            raise ValueError("need fs_hz > 0 and n_streams >= 1")
+        self.fs_hz = float(fs_hz)
+        self.n_streams = int(n_streams)
+        self.params = params or QuarterBusParams.paper()
+        self._sections = _simulator(self.params, 1.0 / self.fs_hz)._sections
+        self._zi = [np.zeros((self.n_streams, max(len(a), len(b)) - 1)) for b, a in self._sections]
+        self._u0 = np.full(self.n_streams, np.nan)
+
+    def reset(self, streams: np.ndarray | slice | None = None) -> None:
+        idx = slice(None) if streams is None else streams
+        for zi in self._zi:
+            zi[idx] = 0.0
+        self._u0[idx] = np.nan
+
+    def process(self, zr: np.ndarray) -> np.ndarray:
+        """``zr`` (n_streams, n) or (n,) road input in m → z̈_p in m/s², same shape."""
+        u = np.asarray(zr, float)
+        one_d = u.ndim == 1
+        u = u[None, :] if one_d else u
+        if u.ndim != 2 or u.shape[0] != self.n_streams:
+            raise ValueError(f"expected shape ({self.n_streams}, n), got {np.shape(zr)}")
+        if not np.all(np.isfinite(u)):
+            raise ValueError("road input contains NaN or infinite values")
+        if u.shape[1] == 0:
+            return u[0].copy() if one_d else u.copy()
+        fresh = np.isnan(self._u0)
+        self._u0[fresh] = u[fresh, 0]
+        u = u - self._u0[:, None]
+        y = np.zeros_like(u)
+        for i, (b, a) in enumerate(self._sections):
+            yi, self._zi[i] = lfilter(b, a, u, axis=-1, zi=self._zi[i])
+            y += yi
+        return y[0] if one_d else y
 
 
 @dataclass(frozen=True)
