@@ -1,0 +1,27 @@
+"""busride wire v1: the contract between edge and fleet side (documented in docs/wire.md).
+
+Keys ``busride/v1/<fleet>/<bus>/accel|gps|status`` (edge -> fleet) and ``…/ack`` (fleet -> edge);
+protobuf payloads (``busride.v1.AccelBlock``, ``foxglove.LocationFix``, ``busride.v1.Status``,
+``busride.v1.Ack``); a 24-byte attachment header on every put. Imports nothing of the system.
+"""
+
+from busride.wire.codec import (
+    HEADER_SIZE, MAX_BLOCK_SAMPLES, MAX_PAYLOAD_BYTES, REASONS, UERE_M, AckInfo, Decoded, GpsFields, StreamAckInfo,
+    WireError, accel_samples, ack_attachment, attachment, decode, decode_ack, encode_accel, encode_ack, encode_gps,
+    encode_status, gps_fields,
+)
+from busride.wire.header import Header, HeaderError, unpack_header, with_resend
+from busride.wire.keys import (
+    ACK_STREAM, DATA_STREAMS, STREAMS, BadKey, ack_expr, ack_key, all_expr, check_chunk, data_expr, fleet_expr, key,
+    parse_key,
+)
+from busride.wire.schema import SCHEMA_MINOR, MESSAGE_CLASSES, proto_text, schema_for
+
+__all__ = [
+    "HEADER_SIZE", "MAX_BLOCK_SAMPLES", "MAX_PAYLOAD_BYTES", "REASONS", "UERE_M", "AckInfo", "Decoded", "GpsFields",
+    "StreamAckInfo", "WireError", "accel_samples", "ack_attachment", "attachment", "decode", "decode_ack",
+    "encode_accel", "encode_ack", "encode_gps", "encode_status", "gps_fields", "Header", "HeaderError",
+    "unpack_header", "with_resend", "ACK_STREAM", "DATA_STREAMS", "STREAMS", "BadKey", "ack_expr", "ack_key",
+    "all_expr", "check_chunk", "data_expr", "fleet_expr", "key", "parse_key", "SCHEMA_MINOR", "MESSAGE_CLASSES",
+    "proto_text", "schema_for",
+]
