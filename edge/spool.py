@@ -159,6 +159,8 @@ class Spool:
                 for it in items:
                     db.execute("INSERT INTO seqs(bus, stream, last_seq) VALUES (?,?,?) ON CONFLICT(bus, stream) "
                                "DO UPDATE SET last_seq=max(last_seq, excluded.last_seq)", (it.bus, it.stream, it.seq))
+                    k = (it.bus, it.stream)
+                    self._seqs[k] = max(self._seqs.get(k, 0), it.seq)
                     if it.stream == "status":
                         for (sz,) in db.execute("DELETE FROM entries WHERE bus=? AND stream='status' RETURNING size", (it.bus,)).fetchall():
                             self._bytes -= sz

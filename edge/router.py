@@ -1,0 +1,67 @@
+"""An embedded Zenoh router (``busride router``): the default hub edges and ingest connect to.
+
+The Python package runs the same router as ``zenohd`` (mode "router"); scouting is off so it only
+listens where told. An external ``zenohd`` works the same — docs/edge.md has its config.
+"""
+
+from __future__ import annotations
+
+import logging
+import signal
+import threading
+from typing import Iterable
+
+import zenoh
+
+from edge.session import router_config
+
+log = logging.getLogger(__name__)
+
+
+class Router:
+    """A running router; ``close()`` stops it."""
+
+    def __init__(self, listen: Iterable[str], connect: Iterable[str] = ()) -> None:
+        self.listen = list(listen)
+        cfg = router_config(self.listen, connect)
+        try:
+            self.session = zenoh.open(cfg)
+        except Exception as exc:  # e.g. port in use
+            from busride.errors import UserError
+
+            raise UserError(f"cannot start the router on {', '.join(self.listen)}: {str(exc).split(' at ')[0]}") from None
+
+    @property
+    def zid(self) -> str:
+        return str(self.session.zid())
+
+    def close(self) -> None:
+        self.session.close()
+
+    def __enter__(self):
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self.close()
+
+
+def stop_event_on_signals() -> threading.Event:
+    """An Event set by SIGINT or SIGTERM (main thread only)."""
+    ev = threading.Event()
+
+    def handler(signum, frame):  # noqa: ARG001
+        ev.set()
+
+    signal.signal(signal.SIGINT, handler)
+    signal.signal(signal.SIGTERM, handler)
+    return ev
+
+
+def run_router(listen: Iterable[str], connect: Iterable[str] = ()) -> None:
+    """Run until SIGINT/SIGTERM. Prints one 'listening' line on stdout once ready (tests wait for it)."""
+    stop = stop_event_on_signals()
+    with Router(listen, connect) as r:
+        print(f"busride router {r.zid} listening on {' '.join(r.listen)}", flush=True)
+        while not stop.wait(0.5):
+            pass
+        log.info("router stopping")
