@@ -69,13 +69,17 @@ class _Stop(Exception):
 
 
 def _install_stop() -> dict:
-    state = {"stop": False}
+    """SIGINT/SIGTERM set ``stop``; they interrupt only a source blocked waiting for input
+    (``reading``), never a spool transaction in progress."""
+    state = {"stop": False, "reading": False, "stopping": False}
 
     def handler(signum, frame):  # noqa: ARG001
-        if state["stop"]:
-            return  # second signal while stopping: ignore, we are flushing
+        if state["stopping"]:
+            return  # while flushing: ignore further signals
         state["stop"] = True
-        raise _Stop()
+        if state["reading"]:
+            state["reading"] = False
+            raise _Stop()
 
     signal.signal(signal.SIGINT, handler)
     signal.signal(signal.SIGTERM, handler)
@@ -114,16 +118,18 @@ def _cmd_edge(args) -> int:
         except ValueError as exc:
             raise UserError(str(exc)) from None
         log.info("edge %s/%s: source %s, spool %s (%d entries waiting)", args.fleet, args.bus, args.source, spool, pub.spool.entries)
-        n = _pump(source, pub, args.time_scale)
+        n = _pump(source, pub, args.time_scale, state)
         log.info("source ended after %d records; waiting up to %.0f s for confirmation", n, args.wait_confirmed)
         pub.flush(timeout=args.wait_confirmed)
         pub.wait_confirmed(timeout=args.wait_confirmed)
     except _Stop:
         log.info("stop requested: flushing")
+        if pub is not None and hasattr(source, "drain"):
+            pub.publish_batch(source.drain())
     except ValueError as exc:  # e.g. a block that cannot fit the wire
         raise UserError(str(exc)) from None
     finally:
-        state["stop"] = True  # further signals are ignored while we flush
+        state["stopping"] = True  # further signals are ignored while we flush
         if pub is not None:
             pub.close()
             print(json.dumps({"bus": args.bus, "records": n, **{k: v for k, v in pub.stats().items() if k != "buses"}}), flush=True)
@@ -131,32 +137,49 @@ def _cmd_edge(args) -> int:
     return 0
 
 
-def _pump(source, pub, time_scale: float) -> int:
+def _pump(source, pub, time_scale: float, state: dict) -> int:
     """Feed records to the publisher in batches (one spool commit per batch), paced by bus clock."""
     from edge.sources.base import AccelChunk
 
     n = 0
     batch = []
+    live = getattr(source, "live", False)  # a live source may block between records: commit each one
     wall0 = t_first = None
     last_commit = time.monotonic()
-    for rec in source:
+    it = iter(source)
+    while not state["stop"]:
+        state["reading"] = True
+        try:
+            rec = next(it, None)
+        finally:
+            state["reading"] = False
+        if rec is None:
+            break
         n += 1
         t_ns = rec.t0_ns if isinstance(rec, AccelChunk) else rec.t_ns
         if time_scale > 0:
             if t_first is None:
                 t_first, wall0 = t_ns, time.monotonic()
-            due = wall0 + (t_ns - t_first) / 1e9 / time_scale
-            delay = due - time.monotonic()
+            delay = wall0 + (t_ns - t_first) / 1e9 / time_scale - time.monotonic()
             if delay > 0:
                 if batch:
                     pub.publish_batch(batch)
                     batch = []
-                time.sleep(delay)
+                state["reading"] = True  # a signal may interrupt the pacing sleep
+                try:
+                    time.sleep(delay)
+                except _Stop:
+                    pub.publish_batch([rec])  # already read: keep it
+                    raise
+                finally:
+                    state["reading"] = False
         batch.append(rec)
-        if len(batch) >= 64 or time.monotonic() - last_commit > 0.1:
+        if live or len(batch) >= 64 or time.monotonic() - last_commit > 0.1:
             pub.publish_batch(batch)
             batch = []
             last_commit = time.monotonic()
     if batch:
         pub.publish_batch(batch)
+    if state["stop"]:
+        raise _Stop()
     return n

@@ -116,10 +116,10 @@ class FleetPublisher:
         self._ack_sub = None
         self._connected = False
         self._cursor = 0
-        self._resend_hwm = 0
         self._cur_timeout = self.ack_timeout_s
         self._goback_at = 0.0
         self.goback_count = 0
+        self._acks_seen = False
         self._error: BaseException | None = None
         if isinstance(session_or_config, zenoh.Session):
             self._session = session_or_config
@@ -175,6 +175,8 @@ class FleetPublisher:
                     self._store([self._status_item(bus)])
             target = self.spool.max_id()
             self._wait(lambda: self._cursor >= target or self.spool.entries == 0 or not self._connected, timeout)
+            if self._acks_seen and self._connected:  # a fleet side is confirming: give it a moment
+                self._wait(lambda: self.spool.entries == 0, min(timeout, 3.0))
         finally:
             self._closed = True
             self._stop.set()
@@ -376,7 +378,6 @@ class FleetPublisher:
                 return
             to_id = oldest[0] - 1
         if to_id < self._cursor:
-            self._resend_hwm = max(self._resend_hwm, self._cursor)
             self._cursor = to_id
             self.goback_count += 1
             log.info("go-back (%s): re-sending from spool id %d", why, to_id + 1)
@@ -413,7 +414,7 @@ class FleetPublisher:
             if pub is None or not self._matching.get(e.bus, False):
                 self._skipped[e.bus] = min(self._skipped.get(e.bus, e.id), e.id)
                 continue
-            resend = e.id <= self._resend_hwm
+            resend = e.sent_at > 0  # flagged only if it really went out before
             pub.put(e.payload, attachment=wire.with_resend(e.attachment) if resend else e.attachment)
             st = self._buses.get(e.bus)
             if st is not None and e.stream in st.counters:
@@ -445,6 +446,7 @@ class FleetPublisher:
             st = self._buses.get(d.bus)
             if st is None:
                 continue  # another process's bus of this fleet
+            self._acks_seen = True
             for stream, info in wire.decode_ack(payload).streams.items():
                 if stream not in wire.DATA_STREAMS:
                     continue

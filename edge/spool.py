@@ -13,7 +13,8 @@ Tables
 * ``gaps(...)`` — seq ranges the spool had to discard, kept until a Status carrying them is
   confirmed (`Spool.clear_gaps`).
 
-Full policy (``policy``): the spool never exceeds ``max_bytes`` of payload+attachment.
+Full policy (``policy``): data (accel/gps) never make the spool exceed ``max_bytes`` of
+payload+attachment; the one Status entry per bus always fits (it carries the gap reports).
 * ``drop_oldest`` (default): delete the oldest *data* entries (accel/gps, any bus) until the new one
   fits. Recent data is kept because a bus that has been out of coverage for days is more useful
   with its latest hours than its first ones, and the source (a real-time sensor) cannot wait.
@@ -89,6 +90,7 @@ class Entry:
     key: str
     payload: bytes
     attachment: bytes
+    sent_at: float  # 0: never sent
 
 
 @dataclass(frozen=True)
@@ -130,6 +132,8 @@ class Spool:
         except sqlite3.DatabaseError as exc:
             raise SpoolError(f"spool {self.path}: {exc}") from None
         self._discarded_total = 0
+        self._last_full_log = -1e9
+        self._unlogged: list[GapRange] = []
         self.full = False  # last store had to discard something (cleared when a store fits again)
 
     # ----------------------------------------------------------------------------- sequences
@@ -165,7 +169,8 @@ class Spool:
                         for (sz,) in db.execute("DELETE FROM entries WHERE bus=? AND stream='status' RETURNING size", (it.bus,)).fetchall():
                             self._bytes -= sz
                             self._count -= 1
-                    need = self._bytes + it.size - self.max_bytes
+                    # status entries (at most one per bus) always fit: they carry the gap reports
+                    need = 0 if it.stream == "status" else self._bytes + it.size - self.max_bytes
                     if need > 0:
                         if self.policy == "refuse_new" or it.size > self.max_bytes:
                             discarded.append((it.bus, it.stream, it.seq, it.t_ns))
@@ -190,10 +195,23 @@ class Spool:
                 raise
             self.full = bool(ranges)
             self._discarded_total += len(discarded)
-        for g in ranges:
-            log.error("SPOOL FULL (%s, %d of %d bytes, policy %s): discarded %s/%s seq %d..%d",
-                      self.path, self._bytes, self.max_bytes, self.policy, g.bus, g.stream, g.first, g.last)
+        if ranges:
+            self._log_full(ranges)
         return stored, ranges
+
+    def _log_full(self, ranges: list[GapRange]) -> None:
+        """ERROR at the first discard, then at most every 10 s with what was discarded since (a full
+        spool discards on every store; one line per store would drown the log)."""
+        self._unlogged.extend(ranges)
+        now = time.monotonic()
+        if now - self._last_full_log < 10.0:
+            return
+        self._last_full_log = now
+        rs = _merge(self._unlogged)
+        self._unlogged = []
+        shown = ", ".join(f"{g.bus}/{g.stream} {g.first}..{g.last}" for g in rs[:6]) + (" ..." if len(rs) > 6 else "")
+        log.error("SPOOL FULL (%s: %d of %d bytes, policy %s): discarded %d messages, seq %s; reported as gaps on status",
+                  self.path, self._bytes, self.max_bytes, self.policy, sum(g.last - g.first + 1 for g in rs), shown)
 
     def _drop_oldest(self, need: int) -> list[tuple]:
         out = []
@@ -228,7 +246,7 @@ class Spool:
     def read_after(self, after_id: int, limit: int = 256) -> list[Entry]:
         """Entries with id > after_id in send order."""
         with self._lock:
-            rows = self._db.execute("SELECT id, bus, stream, seq, key, payload, attachment FROM entries WHERE id > ? ORDER BY id LIMIT ?",
+            rows = self._db.execute("SELECT id, bus, stream, seq, key, payload, attachment, sent_at FROM entries WHERE id > ? ORDER BY id LIMIT ?",
                                     (after_id, limit)).fetchall()
         return [Entry(*r) for r in rows]
 
@@ -326,4 +344,15 @@ def _ranges(items: list[tuple], reason: str) -> list[GapRange]:
             out[-1] = GapRange(bus, stream, g.first, seq, reason, g.t_first_ns, t_ns)
         else:
             out.append(GapRange(bus, stream, seq, seq, reason, t_ns, t_ns))
+    return out
+
+
+def _merge(rs: list[GapRange]) -> list[GapRange]:
+    out: list[GapRange] = []
+    for g in sorted(rs, key=lambda g: (g.bus, g.stream, g.first)):
+        if out and out[-1].bus == g.bus and out[-1].stream == g.stream and out[-1].last + 1 >= g.first:
+            o = out[-1]
+            out[-1] = GapRange(o.bus, o.stream, o.first, max(o.last, g.last), o.reason, o.t_first_ns, g.t_last_ns)
+        else:
+            out.append(g)
     return out

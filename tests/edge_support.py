@@ -184,6 +184,6 @@ class Collector:
             pass
 
 
-def run_edge(*args: str) -> subprocess.Popen:
+def run_edge(*args: str, stdin: bool = False) -> subprocess.Popen:
     return subprocess.Popen([sys.executable, "-m", "busride", "edge", *args], stdout=subprocess.PIPE,
-                            stderr=subprocess.PIPE, text=True, env=env())
+                            stderr=subprocess.PIPE, stdin=subprocess.PIPE if stdin else subprocess.DEVNULL, text=True, env=env())

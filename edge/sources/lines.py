@@ -25,6 +25,8 @@ from edge.sources.base import AccelChunk, GpsFix, Record
 
 
 class LineSource:
+    live = True  # records arrive as the sensor sends them: the publisher must not wait for a batch
+
     def __init__(self, bus_id: str, stream: IO[str], *, rate_hz: float, name: str = "<stdin>", chunk_s: float = 0.5,
                  max_gap_s: float = 0.5, gravity_included: bool = False, sensor_id: str = "seat0") -> None:
         if not rate_hz or rate_hz <= 0 or not math.isfinite(rate_hz):
@@ -103,6 +105,10 @@ class LineSource:
             self._t, self._x, self._origin = [], [], None
         else:  # keep the last sample: the next grid points interpolate from it
             self._t, self._x = self._t[-1:], self._x[-1:]
+
+    def drain(self) -> list[Record]:
+        """What is buffered but not yet emitted (call on stop: the stream may never end)."""
+        return list(self._emit(final=True))
 
     def close(self) -> None:
         if self.stream is not None and self.name != "<stdin>":
