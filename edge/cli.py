@@ -105,6 +105,14 @@ def _cmd_edge(args) -> int:
         raise UserError(f"--time-scale must be >= 0, got {args.time_scale}")
     config = client_config(args.connect)
     source = SOURCES[args.source].make(args)
+    rate = getattr(source, "rate_hz", None)
+    if rate:  # refuse a block that cannot fit one wire message before connecting anywhere
+        from edge.batcher import block_samples
+
+        try:
+            block_samples(args.block_s, rate)
+        except ValueError as exc:
+            raise UserError(str(exc)) from None
     spool = Path(args.spool) if args.spool else Path("spool") / f"{args.fleet}-{args.bus}"
     state = _install_stop()
     pub = None

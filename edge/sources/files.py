@@ -90,7 +90,10 @@ def _time_column(df: pd.DataFrame, path: Path, given: str | None) -> str:
 def parse_times(values: pd.Series, path: Path, column: str) -> np.ndarray:
     """Times as float seconds: numbers as they are, ISO 8601 as seconds since 1970 (UTC)."""
     num = pd.to_numeric(values, errors="coerce")
-    if num.notna().all():
+    if pd.notna(num.iloc[0]):  # the first row decides: numbers (seconds) or ISO 8601
+        if num.isna().any():
+            bad = int(np.flatnonzero(num.isna().to_numpy())[0])
+            raise UserError(f"{path} line {bad + 2}: {column} {values.iloc[bad]!r} is neither seconds nor an ISO 8601 time")
         t = num.to_numpy(np.float64)
     else:
         dt = pd.to_datetime(values, errors="coerce", utc=True, format="ISO8601")
@@ -288,6 +291,10 @@ class FileSource:
         self.accel = None if accel is None else read_accel_csv(accel, vertical_axis=vertical_axis, rate_hz=rate_hz,
                                                                gravity=gravity, unit=unit, time_column=time_column)
         self.gps = None if gps is None else read_gps(gps)
+
+    @property
+    def rate_hz(self) -> float | None:
+        return None if self.accel is None else self.accel.rate_hz
 
     def _accel_records(self) -> Iterator[tuple[int, int, Record]]:
         if self.accel is None:

@@ -106,6 +106,10 @@ class LineSource:
         else:  # keep the last sample: the next grid points interpolate from it
             self._t, self._x = self._t[-1:], self._x[-1:]
 
+    @property
+    def rate_hz(self) -> float:
+        return self.rate
+
     def drain(self) -> list[Record]:
         """What is buffered but not yet emitted (call on stop: the stream may never end)."""
         return list(self._emit(final=True))
