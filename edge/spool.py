@@ -37,6 +37,7 @@ import logging
 import sqlite3
 import threading
 import time
+from contextlib import contextmanager
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Iterable, Sequence
@@ -125,6 +126,7 @@ class Spool:
         try:
             self._db = sqlite3.connect(str(self.path), check_same_thread=False, isolation_level=None)
             self._db.execute("PRAGMA journal_mode=WAL")
+            self._fsync = fsync
             self._db.execute(f"PRAGMA synchronous={'FULL' if fsync else 'NORMAL'}")
             self._db.executescript(_SCHEMA)
             self._bytes, self._count = self._db.execute("SELECT COALESCE(SUM(size),0), COUNT(*) FROM entries").fetchone()
@@ -252,8 +254,24 @@ class Spool:
 
     def mark_sent(self, ids: Sequence[int], when: float | None = None) -> None:
         t = time.time() if when is None else when
-        with self._lock:
+        with self._lock, self._lazy():
+            self._db.execute("BEGIN")
             self._db.executemany("UPDATE entries SET sent_at=? WHERE id=?", [(t, i) for i in ids])
+            self._db.execute("COMMIT")
+
+    @contextmanager
+    def _lazy(self):
+        """Commit without fsync: for bookkeeping whose loss on power failure is harmless (send
+        times, confirmed deletions, gap bookkeeping — at worst something is re-sent or re-reported).
+        Only `store` (seq assignment + data) must be on disk before the message leaves."""
+        if not self._fsync:
+            yield
+            return
+        self._db.execute("PRAGMA synchronous=OFF")
+        try:
+            yield
+        finally:
+            self._db.execute("PRAGMA synchronous=FULL")
 
     def oldest(self) -> tuple[int, float] | None:
         """(id, sent_at) of the oldest unconfirmed entry (sent_at 0: never sent)."""
@@ -269,7 +287,7 @@ class Spool:
     def ack(self, bus: str, stream: str, ranges: Iterable[tuple[int, int]], through: int) -> int:
         """Delete confirmed entries; returns how many were deleted."""
         deleted = 0
-        with self._lock:
+        with self._lock, self._lazy():
             self._db.execute("BEGIN IMMEDIATE")
             try:
                 spans = list(ranges)
@@ -290,7 +308,7 @@ class Spool:
     # ----------------------------------------------------------------------------- gaps
     def gaps_for_status(self, bus: str, status_seq: int) -> list[GapRange]:
         """All unconfirmed gaps of ``bus``, marking those not yet carried as carried by ``status_seq``."""
-        with self._lock:
+        with self._lock, self._lazy():
             self._db.execute("UPDATE gaps SET first_status_seq=? WHERE bus=? AND first_status_seq IS NULL", (status_seq, bus))
             rows = self._db.execute("SELECT bus, stream, first, last, reason, t_first_ns, t_last_ns FROM gaps WHERE bus=? ORDER BY id",
                                     (bus,)).fetchall()
@@ -299,7 +317,7 @@ class Spool:
     def clear_gaps(self, bus: str, confirmed_status_seq: int) -> int:
         """A Status with seq s is confirmed: every gap first carried by a status <= s is known to the
         fleet side (statuses are cumulative, so a later one carries every earlier gap too)."""
-        with self._lock:
+        with self._lock, self._lazy():
             return self._db.execute("DELETE FROM gaps WHERE bus=? AND first_status_seq IS NOT NULL AND first_status_seq <= ?",
                                     (bus, confirmed_status_seq)).rowcount
 
