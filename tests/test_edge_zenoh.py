@@ -272,3 +272,43 @@ def test_lines_from_stdin_and_clean_sigterm(router, endpoint, tmp_path, closers)
     got = np.concatenate([np.asarray(d.message.samples, np.float32) for d in col.unique("b1", "accel")])
     np.testing.assert_allclose(got, np.sin(np.arange(330) / 10), atol=1e-5)
     assert col.seqs("b1", "gps") == [1] and col.unique("b1", "gps")[0].t_ns == 2_000_000_000
+
+
+def test_advanced_subscriber_late_joiner_gets_history_from_the_cache(router, endpoint, tmp_path, closers):
+    """The advanced publisher's cache + publisher detection: an AdvancedSubscriber that joins late
+    (as an ingest restarting would) recovers the recent blocks from the edge's cache, and sees no
+    misses on a healthy link."""
+    import zenoh
+    import zenoh.ext
+
+    from edge.session import client_config
+
+    # someone must subscribe for the edge to send at all (it holds data otherwise)
+    early = Collector(endpoint)
+    closers.append(early.close)
+    pub = FleetPublisher([endpoint], "f", tmp_path / "spool", block_s=0.2, cache_samples=16)
+    closers.append(pub.close)
+    ticks, _ = _fleet_chunks(["b1"], 2.0)
+    for tick in ticks:
+        pub.publish_batch(tick)
+    assert pub.flush(20)
+    wait_for(lambda: len(early.seqs("b1", "accel")) == 10, 20, "blocks to the early subscriber")
+    s = zenoh.open(client_config([endpoint]))
+    closers.append(s.close)
+    got, misses = [], []
+    sub = zenoh.ext.declare_advanced_subscriber(
+        s, "busride/v1/f/b1/accel", lambda x: got.append(x.attachment.to_bytes()),
+        history=zenoh.ext.HistoryConfig(detect_late_publishers=True, max_samples=16),
+        recovery=zenoh.ext.RecoveryConfig(periodic_queries=None, heartbeat=True))
+    listener = sub.sample_miss_listener(lambda m: misses.append(m.nb))
+    closers.append(sub.undeclare)
+    closers.append(listener.undeclare)
+    wait_for(lambda: len(got) >= 10, 20, "history from the edge's cache")
+    import busride.wire as w
+
+    assert sorted(w.unpack_header(a).seq for a in got[:10]) == list(range(1, 11))
+    more, _ = _fleet_chunks(["b1"], 1.0, start_s=2.0)
+    for tick in more:
+        pub.publish_batch(tick)
+    wait_for(lambda: len(got) >= 15, 20, "live blocks after the history")
+    assert not misses
