@@ -27,7 +27,12 @@ def register(sub) -> None:
     from edge.sources import SOURCES
 
     if importlib.util.find_spec("edge.sim.source") is not None:  # the simulator registers "sim"
-        importlib.import_module("edge.sim.source")
+        try:
+            importlib.import_module("edge.sim.source")
+        except Exception as exc:  # a broken simulator must not take `busride router`/`edge` down
+            import sys
+
+            print(f"busride: warning: --source sim unavailable ({type(exc).__name__}: {exc})", file=sys.stderr)
     e = sub.add_parser("edge", help="publish one bus's seat acceleration and GPS over Zenoh (store-and-forward)",
                        conflict_handler="resolve", formatter_class=argparse.ArgumentDefaultsHelpFormatter,
                        description="Read a source, batch acceleration into blocks, keep everything in an on-disk spool "

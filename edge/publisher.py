@@ -77,8 +77,14 @@ class FleetPublisher:
     def __init__(self, session_or_config, fleet: str, spool_dir: str | Path, *, block_s: float = 0.2,
                  spool_max_bytes: int = DEFAULT_SPOOL_MAX_BYTES, spool_policy: str = "drop_oldest", fsync: bool = True,
                  ack_timeout_s: float = 10.0, ack_timeout_max_s: float = 120.0, status_period_s: float = 5.0,
-                 advanced: bool = True, cache_samples: int = 64, axis: str = "z") -> None:
+                 advanced: bool = True, cache_samples: int = 64, axis: str = "z", group_commit_s: float = 0.0) -> None:
         self.fleet = wire.check_chunk(fleet, "fleet")
+        # > 0: publish_batch() only encodes and queues; the queue is committed (one fsync) once it is
+        # this old (by the next call or the sender thread). For callers that publish record by
+        # record in real time (many buses -> many tiny commits). 0: every call commits.
+        self.group_commit_s = float(group_commit_s)
+        self._pending: list[Item] = []
+        self._pending_since = 0.0
         self.block_s = float(block_s)
         self.axis = axis
         self.ack_timeout_s = float(ack_timeout_s)
@@ -134,7 +140,8 @@ class FleetPublisher:
 
     def publish_batch(self, records: Iterable[Record]) -> None:
         """Encode, number and store records (one spool transaction for the whole batch), then wake
-        the sender. Returns once the data is durable in the spool, not when it is on the wire."""
+        the sender. Returns once the data is durable in the spool (with ``group_commit_s`` > 0: at
+        most that much later), not when it is on the wire."""
         if self._closed:
             raise RuntimeError("publisher is closed")
         with self._store_lock:
@@ -148,7 +155,7 @@ class FleetPublisher:
                     items.append(self._gps_item(r))
                 else:
                     raise TypeError(f"cannot publish {type(r).__name__}; expected AccelChunk or GpsFix")
-            self._store(items)
+            self._store(items, force=False)
 
     def flush(self, timeout: float | None = 10.0) -> bool:
         """Emit partial accel blocks, then wait until everything stored has been put on the wire once
@@ -255,7 +262,16 @@ class FleetPublisher:
         st.last_status = time.monotonic()
         return self._item(bus, "status", seq, t_ns, payload)
 
-    def _store(self, items: Sequence[Item]) -> None:
+    def _store(self, items: Sequence[Item], force: bool = True) -> None:
+        """Store (caller holds _store_lock). Queued group-commit items always go first: ids must
+        follow seq order."""
+        if self.group_commit_s > 0:
+            if items and not self._pending:
+                self._pending_since = time.monotonic()
+            self._pending.extend(items)
+            if not self._pending or (not force and time.monotonic() - self._pending_since < self.group_commit_s):
+                return
+            items, self._pending = self._pending, []
         if not items:
             return
         _, discarded = self.spool.store(items)
@@ -292,6 +308,9 @@ class FleetPublisher:
         try:
             while not self._stop.is_set():
                 now = time.monotonic()
+                if self._pending and now - self._pending_since >= self.group_commit_s:
+                    with self._store_lock:
+                        self._store([])
                 if self._session is None:
                     if now >= next_open:
                         next_open = now + 1.0

@@ -72,15 +72,20 @@ def _samples(col: Collector, bus: str) -> np.ndarray:
     return np.concatenate([np.asarray(d.message.samples, np.float32) for d in col.unique(bus, "accel")])
 
 
-def test_many_buses_every_block_once_in_order(router, endpoint, tmp_path, closers):
+@pytest.mark.parametrize("group_commit_s", [0.0, 0.05])
+def test_many_buses_every_block_once_in_order(router, endpoint, tmp_path, closers, group_commit_s):
     col = Collector(endpoint, acking=True)
     closers.append(col.close)
     buses = [f"bus-{i:02d}" for i in range(12)]
-    pub = FleetPublisher([endpoint], "f", tmp_path / "spool", block_s=0.2)
+    pub = FleetPublisher([endpoint], "f", tmp_path / "spool", block_s=0.2, group_commit_s=group_commit_s)
     closers.append(pub.close)
     ticks, data = _fleet_chunks(buses, 6.0)
     for tick in ticks:
-        pub.publish_batch(tick)
+        if group_commit_s:  # record by record, as a real-time caller would; commits are grouped
+            for rec in tick:
+                pub.publish(rec)
+        else:
+            pub.publish_batch(tick)
     assert pub.flush(20)
     n_blocks = 30  # 6 s / 0.2 s
     wait_for(lambda: all(len(col.seqs(b, "accel")) == n_blocks for b in buses), 30, "every block")
