@@ -144,6 +144,8 @@ class FleetPublisher:
         most that much later), not when it is on the wire."""
         if self._closed:
             raise RuntimeError("publisher is closed")
+        if self._error is not None:
+            raise RuntimeError(f"edge sender failed: {self._error}") from self._error
         with self._store_lock:
             items: list[Item] = []
             for r in records:
@@ -434,7 +436,15 @@ class FleetPublisher:
                 self._skipped[e.bus] = min(self._skipped.get(e.bus, e.id), e.id)
                 continue
             resend = e.sent_at > 0  # flagged only if it really went out before
-            pub.put(e.payload, attachment=wire.with_resend(e.attachment) if resend else e.attachment)
+            try:
+                pub.put(e.payload, attachment=wire.with_resend(e.attachment) if resend else e.attachment)
+            except Exception as exc:  # session trouble: keep the data, retry from here later
+                log.warning("put on %s failed (%s); will retry", e.key, exc)
+                if sent_ids:
+                    self.spool.mark_sent(sent_ids)
+                self._cursor = e.id - 1
+                self._connected = False
+                return len(sent_ids)
             st = self._buses.get(e.bus)
             if st is not None and e.stream in st.counters:
                 c = st.counters[e.stream]
