@@ -164,6 +164,9 @@ def test_spool_full_drops_oldest_and_reports_exact_gaps(endpoint, tmp_path, clos
             assert set(col.seqs("b1", "gps")) | set(range(a, b + 1)) >= set(range(a, b + 1))
     # once a status carrying the gaps is confirmed, the edge forgets them
     wait_for(lambda: not pub.spool.pending_gaps("b1"), 20, "gaps confirmed")
+    # ... and says so: the next statuses are back to ok, without gaps
+    wait_for(lambda: (st := col.unique("b1", "status")) and st[-1].message.state == "ok" and not st[-1].message.gaps,
+             20, "an ok status after the confirmation")
 
 
 def _synthetic_csv(path, seconds, rate=200.0, start_s=1000.0, seed=1, gravity=True):
@@ -227,6 +230,8 @@ def test_edge_restart_continues_seqs_and_resends_unconfirmed(router, endpoint, t
     seqs = col.seqs("b1", "accel")
     assert seqs == list(range(1, len(seqs) + 1))  # contiguous across the crash: no seq skipped or reused
     assert before <= set(seqs)
+    resent = set(col.arrival_seqs("b1", "accel", resend=True))
+    assert resent and resent <= set(seqs)  # the unconfirmed spool of the crashed run went out again
     assert not col.errors  # a seq never came back with different bytes
     blocks = col.unique("b1", "accel")
     t0s = [d.t_ns for d in blocks]
