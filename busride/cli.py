@@ -19,6 +19,7 @@ from busride.errors import UserError
 COMMAND_MODULES: list[str] = [
     "pipeline.science.cli_bri",
     "pipeline.science.cli",
+    "edge.cli",
 ]
 
 
