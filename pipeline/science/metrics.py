@@ -109,16 +109,40 @@ def ride_metrics(a_w: np.ndarray, fs: float) -> RideMetrics:
 
 # --- many windows at once -------------------------------------------------------------------------
 
-def prefix_sums(a_w: np.ndarray, fs: float, power: int = 2) -> np.ndarray:
-    """``P[k] = Σ_{j<k} a_w[j]**power / fs`` with P[0] = 0 (last axis), so a window [i0, i1) is P[i1] − P[i0].
+def prefix_sums(a_w: np.ndarray, fs: float, power: int = 2, chunk: int = 1) -> np.ndarray:
+    """``P[k] = Σ_{j<k·chunk} a_w[j]**power / fs`` with P[0] = 0 (last axis): a window [i0, i1) is P[i1] − P[i0].
+
+    ``chunk > 1`` keeps the prefix only at every chunk-th sample (the last axis must be a multiple
+    of it): a window is then cut to chunk/fs (e.g. 15 samples = 20 ms at 750 Hz, 0.2 m of road at
+    40 km/h — far below GPS timing error) and the cost drops from a full-length cumsum to a
+    reshape-sum, which is what makes per-block BRI accounting cheap next to the filter itself.
+    Pass indices in chunk units and ``fs / chunk`` to ``rms_from_prefix``.
 
     float64 keeps a day at 750 Hz (≈6.5e7 samples) to ~1e-12 relative in a 100 m window, so no
     compensated summation is needed.
     """
     x = np.asarray(a_w, dtype=float)
-    c = np.cumsum(x**power, axis=-1) / float(fs)
-    pad = [(0, 0)] * (x.ndim - 1) + [(1, 0)]
-    return np.pad(c, pad)
+    n = x.shape[-1]
+    if chunk < 1 or n % chunk:
+        raise ValueError(f"prefix_sums: length {n} is not a multiple of chunk {chunk}")
+    m = n // chunk
+    out = np.empty(x.shape[:-1] + (m + 1,))
+    out[..., 0] = 0.0
+    body = out[..., 1:]
+    if chunk == 1:
+        if power == 2:
+            np.multiply(x, x, out=body)
+        else:
+            np.power(x, power, out=body)
+    else:
+        xc = x.reshape(x.shape[:-1] + (m, chunk))
+        if power == 2:
+            np.einsum("...k,...k->...", xc, xc, out=body)
+        else:
+            np.sum(xc**power, axis=-1, out=body)
+    body *= 1.0 / float(fs)
+    np.cumsum(body, axis=-1, out=body)  # in place: this runs on every block of every bus
+    return out
 
 
 def rms_from_prefix(cumsum_sq: np.ndarray, i0: ArrayLike, i1: ArrayLike, fs: float) -> np.ndarray:
