@@ -118,3 +118,17 @@ def test_prefix_windows_equal_direct_metrics():
 def test_metrics_to_dict():
     d = m.ride_metrics(_sine(1.0, 4.0, 100.0, 2.0), 100.0).to_dict()
     assert set(d) == {"a_wz_m_s2", "vdv_m_s175", "crest_factor", "comfort", "duration_s"}
+
+
+def test_chunked_prefix_equals_full_prefix_at_chunk_boundaries():
+    rng = np.random.default_rng(1)
+    fs, chunk = 750.0, 15
+    a_w = rng.normal(size=(2, 1500))
+    full = m.prefix_sums(a_w, fs, 2)
+    ch = m.prefix_sums(a_w, fs, 2, chunk=chunk)
+    np.testing.assert_allclose(ch, full[:, ::chunk], rtol=1e-12, atol=1e-15)
+    np.testing.assert_allclose(m.prefix_sums(a_w, fs, 4, chunk=chunk), m.prefix_sums(a_w, fs, 4)[:, ::chunk], rtol=1e-12)
+    r = m.rms_from_prefix(ch, [2], [60], fs / chunk)
+    assert r[0, 0] == pytest.approx(m.ride_metrics(a_w[0, 30:900], fs).a_wz_m_s2, rel=1e-9)
+    with pytest.raises(ValueError, match="multiple"):
+        m.prefix_sums(a_w[:, :1000], fs, 2, chunk=chunk)

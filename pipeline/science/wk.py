@@ -152,9 +152,14 @@ def _fit_upper(fs: float, fixed: np.ndarray) -> np.ndarray:
             p0 = nominal.copy()
             p0[5], p0[3] = np.log(wz0), np.log(w20)
             p0 = np.clip(p0, lo + 1e-9, hi - 1e-9)
-            r = optimize.least_squares(residual, p0, method="trf", bounds=(lo, hi), xtol=1e-12, ftol=1e-12, max_nfev=400)
+            r = optimize.least_squares(residual, p0, method="trf", bounds=(lo, hi), xtol=1e-10, ftol=1e-10, max_nfev=400)
             if best is None or r.cost < best.cost:
                 best = r
+            if np.max(np.abs(best.fun)) < 0.005:  # good to 0.005 dB everywhere: no need to try the others
+                break
+        else:
+            continue
+        break
     b, a = _upper_prototype(best.x)
     bz, az = signal.bilinear(b, a, fs=fs)
     return signal.tf2sos(bz, az)
