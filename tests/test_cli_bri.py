@@ -62,7 +62,7 @@ def test_jittered_real_phone_imu_is_resampled_and_matches_analogue_weighting(cli
     p = fixtures / REAL
     r = cli("bri", str(p), "--column", "acc_down_mps2", "--time-column", "t_boot_s", "--format", "json", check=True)
     out = json.loads(r.stdout)
-    assert out["resampled"] is True and "linearly interpolated" in out["resampling"]
+    assert out["resampled"] is True and "cubic-spline interpolated" in out["resampling"]
     assert out["rate_hz"] == pytest.approx(104.265, rel=1e-5)
     d = np.genfromtxt(p, delimiter=",", names=True)
     tu, au = wk.resample_uniform(d["t_boot_s"], d["acc_down_mps2"], out["rate_hz"])

@@ -233,6 +233,22 @@ def test_resample_uniform_jitter_and_gaps():
         wk.resample_uniform(t_bad, x, fs)
 
 
+@pytest.mark.parametrize("fs,f0,tol_cubic,loss_linear", [(100.0, 20.0, 2e-3, 0.02), (750.0, 40.0, 1e-3, 0.01)])
+def test_resampling_accuracy_cubic_vs_linear(fs, f0, tol_cubic, loss_linear):
+    """±1 ms jitter: the cubic spline keeps a sine's RMS; linear interpolation low-passes it."""
+    rng = np.random.default_rng(6)
+    n = int(30 * fs)
+    t = np.sort(np.arange(n) / fs + rng.uniform(-1e-3, 1e-3, n))
+    x = np.sin(2 * np.pi * f0 * t)
+    tu, xc = wk.resample_uniform(t, x, fs)
+    _, xl = wk.resample_uniform(t, x, fs, method="linear")
+    ref = np.sqrt(np.mean(np.sin(2 * np.pi * f0 * tu) ** 2))
+    assert np.sqrt(np.mean(xc**2)) / ref == pytest.approx(1.0, abs=tol_cubic)
+    assert np.sqrt(np.mean(xl**2)) / ref < 1 - loss_linear
+    with pytest.raises(ValueError, match="method"):
+        wk.resample_uniform(t, x, fs, method="sinc")
+
+
 def test_is_uniform():
     assert wk.is_uniform(np.arange(100) / 750.0)
     assert not wk.is_uniform(np.r_[np.arange(100) / 750.0, 0.2])

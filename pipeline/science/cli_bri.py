@@ -4,8 +4,8 @@ ACCEL is a text/CSV file of vertical seat acceleration in m/s², comma or whites
 optional header:
 
 * two columns ``t_s,az_m_s2`` (time in s, acceleration) — the rate is taken from the timestamps
-  (or ``--rate``); jittered timestamps are resampled onto a uniform grid by linear interpolation
-  and the output says so;
+  (or ``--rate``); jittered timestamps are resampled onto a uniform grid by cubic-spline
+  interpolation and the output says so;
 * one column (``az_m_s2``) with ``--rate HZ``;
 * more columns with a header: pick the acceleration with ``--column NAME`` and the time with
   ``--time-column NAME`` (default ``t_s``).
@@ -192,7 +192,7 @@ def bri_of_file(path: str, rate: float | None = None, column: str | None = None,
             _, a = wk.resample_uniform(t, a, fs, max_gap_s=max_gap)
             resampling = (
                 f"timestamps {'jittered' if not uniform else 'at another rate'} (max |dt - median| = {jitter_ms:.3g} ms); "
-                f"linearly interpolated onto a uniform {fs:.6g} Hz grid"
+                f"cubic-spline interpolated onto a uniform {fs:.6g} Hz grid"
             )
     if fs < wk.MIN_FS_HZ:
         raise UserError(f"{path}: sampling rate {fs:.6g} Hz is below the {wk.MIN_FS_HZ:g} Hz W_k needs")

@@ -34,6 +34,7 @@ from functools import lru_cache
 import numpy as np
 from numpy.typing import ArrayLike
 from scipy import optimize, signal
+from scipy.interpolate import CubicSpline
 
 __all__ = [
     "F1", "F2", "F3", "F4", "F5", "F6", "Q1", "Q2", "Q4", "Q5", "Q6",
@@ -262,22 +263,26 @@ def resample_uniform(
     x: ArrayLike,
     fs: float,
     max_gap_s: float | None = None,
+    method: str = "cubic",
 ) -> tuple[np.ndarray, np.ndarray]:
-    """Resample jittered samples ``x`` at times ``t_s`` onto a uniform grid at ``fs`` (linear interpolation).
+    """Resample samples ``x`` taken at jittered times ``t_s`` onto a uniform grid at ``fs``.
 
-    Linear interpolation is explicit and local (no ringing across a bad sample); with ±1 ms jitter
-    at 100–750 Hz its error is far below the sensor noise in the W_k band (< 0.1 % in amplitude
-    at 20 Hz for 750 Hz sampling, see docs/ride-metrics.md). The grid starts at ``t_s[0]`` and
-    covers ``[t_s[0], t_s[-1]]``. Times must be strictly increasing. A gap longer than
-    ``max_gap_s`` (default ``MAX_GAP_FACTOR / fs``) is refused with ValueError naming the sample:
-    interpolating across missing data would invent vibration; split the record instead.
+    ``method="cubic"`` (default): a not-a-knot cubic spline through the samples; ``"linear"``:
+    straight lines. With ±1 ms jitter, cubic keeps the RMS of a 20 Hz sine to 0.1 % at 100 Hz
+    sampling and to 0.001 % at 750 Hz, where linear loses 3.7 % and 0.5 % (linear interpolation is
+    a low-pass: cos(π f/fs) at mid-interval); see docs/ride-metrics.md. The grid starts at
+    ``t_s[0]`` and covers ``[t_s[0], t_s[-1]]``. Times must be strictly increasing. A gap longer
+    than ``max_gap_s`` (default ``MAX_GAP_FACTOR / fs``) is refused with ValueError naming the
+    sample: interpolating across missing data would invent vibration; split the record there.
     """
     t = np.asarray(t_s, dtype=float)
     v = np.asarray(x, dtype=float)
     if t.ndim != 1 or v.shape != t.shape:
         raise ValueError("t_s and x must be 1-D of the same length")
-    if len(t) < 2:
-        raise ValueError("need at least two samples to resample")
+    if len(t) < 4:
+        raise ValueError("need at least four samples to resample")
+    if method not in ("cubic", "linear"):
+        raise ValueError(f"method must be 'cubic' or 'linear', not {method!r}")
     dt = np.diff(t)
     bad = np.flatnonzero(~(dt > 0))
     if bad.size:
@@ -289,7 +294,10 @@ def resample_uniform(
         raise ValueError(f"gap of {dt[i]:.4g} s before sample {i + 1} (t={t[i + 1]:.6g} s) exceeds {gap:.4g} s; split the record there")
     n = int(np.floor((t[-1] - t[0]) * fs + 1e-9)) + 1
     tu = t[0] + np.arange(n) / fs
-    return tu, np.interp(tu, t, v)
+    tu = tu[tu <= t[-1]]
+    if method == "linear":
+        return tu, np.interp(tu, t, v)
+    return tu, CubicSpline(t, v, bc_type="not-a-knot", extrapolate=False)(tu)
 
 
 def is_uniform(t_s: ArrayLike, rel_tol: float = 1e-3) -> bool:
