@@ -252,3 +252,14 @@ def test_resampling_accuracy_cubic_vs_linear(fs, f0, tol_cubic, loss_linear):
 def test_is_uniform():
     assert wk.is_uniform(np.arange(100) / 750.0)
     assert not wk.is_uniform(np.r_[np.arange(100) / 750.0, 0.2])
+
+
+def test_public_sosfilt_fallback_gives_the_same(monkeypatch):
+    rng = np.random.default_rng(7)
+    x = rng.normal(size=(2, 3000))
+    fast = wk.WkFilter(400.0, 2)
+    ref = np.concatenate([fast.process(x[:, :1000]), fast.process(x[:, 1000:])], axis=1)
+    monkeypatch.setattr(wk, "_sos_kernel", None)
+    slow = wk.WkFilter(400.0, 2)
+    out = np.concatenate([slow.process(x[:, :1000]), slow.process(x[:, 1000:])], axis=1)
+    np.testing.assert_allclose(out, ref, atol=1e-13)

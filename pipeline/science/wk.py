@@ -36,6 +36,12 @@ from numpy.typing import ArrayLike
 from scipy import optimize, signal
 from scipy.interpolate import CubicSpline
 
+try:  # scipy's compiled SOS kernel: the public sosfilt spends ~half its time on a 750-sample
+    # block in validation and moveaxis; with the state kept in the kernel's own layout we skip that.
+    from scipy.signal._sosfilt import _sosfilt as _sos_kernel
+except ImportError:  # pragma: no cover - another scipy: the public path below is used
+    _sos_kernel = None
+
 __all__ = [
     "F1", "F2", "F3", "F4", "F5", "F6", "Q1", "Q2", "Q4", "Q5", "Q6",
     "wk_response", "wk_sos", "WkFilter", "weight", "resample_uniform", "band_frequencies",
@@ -194,7 +200,7 @@ def _zi_unit(fs: float) -> np.ndarray:
 class WkFilter:
     """Streaming W_k for ``n_streams`` independent signals (buses) at one rate.
 
-    State (``zi``, shape (n_sections, n_streams, 2)) is carried between ``process`` calls, so
+    State (shape (n_streams, n_sections, 2)) is carried between ``process`` calls, so
     filtering in blocks equals filtering the whole record at once. ``reset(streams)`` (after a
     gap) forgets the past; the next block then starts from the steady state of its initial level
     (mean of its first ``DC_WINDOW_S``), which removes the step transient a constant offset
@@ -209,14 +215,17 @@ class WkFilter:
         self.fs = float(fs)
         self.n_streams = int(n_streams)
         self.sos = wk_sos(self.fs)
-        self._zi = np.zeros((self.sos.shape[0], self.n_streams, 2))
+        # state in the kernel's layout (n_streams, n_sections, 2), C-contiguous, updated in place
+        self._zi = np.zeros((self.n_streams, self.sos.shape[0], 2))
         self._fresh = np.ones(self.n_streams, dtype=bool)  # state to initialise from the next sample
+        self._any_fresh = True
 
     def reset(self, streams: np.ndarray | slice | None = None) -> None:
         """Forget the history of ``streams`` (indices, boolean mask or slice; None = all)."""
         idx = slice(None) if streams is None else streams
-        self._zi[:, idx, :] = 0.0
+        self._zi[idx] = 0.0
         self._fresh[idx] = True
+        self._any_fresh = bool(self._fresh.any())
 
     def process(self, x: np.ndarray) -> np.ndarray:
         """Weight a block: ``x`` is (n_streams, n) or, for one stream, (n,); returns the same shape."""
@@ -228,12 +237,18 @@ class WkFilter:
             raise ValueError(f"expected shape ({self.n_streams}, n), got {x.shape if not one_d else x.shape[1:]}")
         if x.shape[1] == 0:
             return x[0].copy() if one_d else x.copy()
-        if self._fresh.any():
+        if self._any_fresh:
             f = self._fresh
             level = x[f, : _dc_len(self.fs, x.shape[1])].mean(axis=1)
-            self._zi[:, f, :] = _zi_unit(self.fs)[:, None, :] * level[None, :, None]
+            self._zi[f] = _zi_unit(self.fs)[None, :, :] * level[:, None, None]
             self._fresh[:] = False
-        y, self._zi = signal.sosfilt(self.sos, x, axis=1, zi=self._zi)
+            self._any_fresh = False
+        if _sos_kernel is not None:
+            y = np.array(x, dtype=float, order="C")     # the kernel filters in place
+            _sos_kernel(self.sos, y, self._zi)
+        else:  # pragma: no cover
+            y, zi = signal.sosfilt(self.sos, x, axis=1, zi=self._zi.transpose(1, 0, 2))
+            self._zi = np.ascontiguousarray(zi.transpose(1, 0, 2))
         return y[0] if one_d else y
 
 
