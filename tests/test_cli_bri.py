@@ -138,3 +138,12 @@ def test_help_explains_every_option(cli):
     r = cli("bri", "--help", check=True)
     for opt in ("--rate", "--column", "--time-column", "--skip", "--format"):
         assert opt in r.stdout
+
+
+def test_whitespace_separated_with_comments(cli, tmp_path):
+    t, a = _sine(400.0, 5.0)
+    body = "\n".join(f"{t[i]:.6f}   {a[i]:.6f}" for i in range(len(t)))
+    p = tmp_path / "acc.txt"
+    p.write_text("# logger v1\nt_s az_m_s2\n\n" + body + "\n")
+    out = json.loads(cli("bri", str(p), "--format", "json", check=True).stdout)
+    assert out["rate_hz"] == 400.0 and out["n_samples"] == 2000 and out["resampled"] is False

@@ -89,18 +89,20 @@ def read_accel(path: str, column: str | None = None, time_column: str = TIME_COL
     except OSError as exc:
         raise UserError(f"{path}: cannot read ({exc.strerror})") from None
 
-    rows: list[tuple[int, list[str]]] = [
-        (i + 1, _split(line)) for i, line in enumerate(text.splitlines()) if line.strip() and not line.lstrip().startswith("#")
-    ]
-    if not rows:
+    all_lines = text.splitlines()
+    keep = [i for i, line in enumerate(all_lines) if line.strip() and not line.lstrip().startswith("#")]
+    if not keep:
         raise UserError(f"{path}: no data")
+    first = _split(all_lines[keep[0]])
     header: list[str] | None = None
-    if not all(_is_number(t) for t in rows[0][1]):
-        header = [h.strip().lower() for h in rows[0][1]]
-        rows = rows[1:]
-        if not rows:
+    if not all(_is_number(t) for t in first):
+        header = [h.strip().lower() for h in first]
+        keep = keep[1:]
+        if not keep:
             raise UserError(f"{path}: header but no data")
-    ncol = len(header) if header else len(rows[0][1])
+    data_lines = [all_lines[i] for i in keep]
+    sep = "," if "," in data_lines[0] else None
+    ncol = len(header) if header else len(_split(data_lines[0]))
 
     if header:
         time_column = time_column.lower()
@@ -128,11 +130,36 @@ def read_accel(path: str, column: str | None = None, time_column: str = TIME_COL
         else:
             raise UserError(f"{path}: {ncol} columns and no header; expected t_s,az_m_s2 or one column")
 
-    n = len(rows)
+    lines = [i + 1 for i in keep]
+    t, a = _parse_fast(data_lines, sep, ncol, t_idx, a_idx)
+    if a is None:  # something is wrong somewhere: find the line and say what
+        t, a = _parse_slow(path, data_lines, lines, ncol, t_idx, a_idx)
+    if t is not None and len(t) >= 2:
+        bad = np.flatnonzero(~(np.diff(t) > 0))
+        if bad.size:
+            raise UserError(f"{path} line {lines[bad[0] + 1]}: time not increasing ({t[bad[0]]:g} then {t[bad[0] + 1]:g} s)")
+    return t, a, lines
+
+
+def _parse_fast(data_lines: list[str], sep: str | None, ncol: int, t_idx: int | None, a_idx: int):
+    """numpy's C parser over all rows; (None, None) if any row is malformed or not finite."""
+    try:
+        arr = np.loadtxt(data_lines, delimiter=sep, dtype=float, ndmin=2)
+    except ValueError:
+        return None, None
+    if arr.shape[1] != ncol or not np.all(np.isfinite(arr[:, [a_idx] + ([t_idx] if t_idx is not None else [])])):
+        return None, None
+    return (arr[:, t_idx].copy() if t_idx is not None else None), arr[:, a_idx].copy()
+
+
+def _parse_slow(path: str, data_lines: list[str], lines: list[int], ncol: int, t_idx: int | None, a_idx: int):
+    """Row by row, to name the first bad line."""
+    n = len(data_lines)
     t = np.empty(n) if t_idx is not None else None
     a = np.empty(n)
-    lines = [ln for ln, _ in rows]
-    for k, (ln, toks) in enumerate(rows):
+    for k, line in enumerate(data_lines):
+        toks = _split(line)
+        ln = lines[k]
         if len(toks) != ncol:
             raise UserError(f"{path} line {ln}: {len(toks)} columns, expected {ncol}")
         try:
@@ -144,11 +171,7 @@ def read_accel(path: str, column: str | None = None, time_column: str = TIME_COL
         if not math.isfinite(a[k]) or (t is not None and not math.isfinite(t[k])):
             what = "acceleration" if not math.isfinite(a[k]) else "time"
             raise UserError(f"{path} line {ln}: {what} is NaN or infinite")
-    if t is not None and n >= 2:
-        bad = np.flatnonzero(~(np.diff(t) > 0))
-        if bad.size:
-            raise UserError(f"{path} line {lines[bad[0] + 1]}: time not increasing ({t[bad[0]]:g} then {t[bad[0] + 1]:g} s)")
-    return t, a, lines
+    return t, a
 
 
 # --- the command ----------------------------------------------------------------------------------
