@@ -1,0 +1,1 @@
+"""Passes: per-bus windowing, BRI/IRI per 100 m pass, aggregation, map, exports, survey."""

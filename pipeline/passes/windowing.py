@@ -1,0 +1,421 @@
+"""Per-bus keyed state: W_k weighting, O(1) span integrals, and cutting the stream into passes.
+
+State machine of one bus (event time throughout; arrival order does not matter):
+
+    blocks ──► reorder buffer (keyed by t0_ns: an identical re-send lands on the same key)
+                 │ release in t0 order when the block is *contiguous* with what was processed
+                 │ (next seq, or t0 == processed_until), or when the bus's watermark
+                 │ (latest event time seen − lateness_s) has passed it, or on flush()/on_gap()
+                 ▼
+           W_k filter (state carried across blocks; RESET when the released block does not
+                 │ follow on: seq gap, time discontinuity > 1.5 samples, NaN run, rate change,
+                 │ explicit on_gap). Samples within settle_s after a reset are *settling*.
+                 ▼
+           chunk list: per block, running totals Σ a_w²·dt, Σ a_w⁴·dt, valid seconds, settling
+                 │ seconds (prefix sums continuing across blocks). Any span [ta, tb] is
+                 │ P(tb) − P(ta): O(log chunks) lookup, O(1) arithmetic. Trimmed behind
+                 │ min(oldest pending crossing, processed_until − retain_s).
+                 ▼
+           crossings (from the matcher) wait until processed_until ≥ t_exit, then become a Pass.
+
+Blocks that arrive after their place was processed (later than lateness_s) are counted in
+``stats["late_dropped"]`` and logged, never silently merged in a way that would change passes
+already emitted. Re-sends of processed blocks are counted in ``stats["duplicates"]``.
+"""
+
+from __future__ import annotations
+
+import bisect
+import logging
+import math
+from dataclasses import dataclass, field
+from typing import Any, Iterable, Mapping
+
+import numpy as np
+
+from pipeline.passes._science import PAPER_TABLE8, WkFilter, lta_class, ride_quality_class
+from pipeline.passes.pass_ import FlagRules, Pass, order_flags
+
+log = logging.getLogger(__name__)
+G = 9.80665
+
+
+@dataclass
+class _Block:
+    t0_s: float
+    rate_hz: float
+    samples: np.ndarray
+    seq: int | None
+    gravity_included: bool
+
+    @property
+    def t_end_s(self) -> float:
+        return self.t0_s + len(self.samples) / self.rate_hz
+
+
+@dataclass
+class _Chunk:
+    """Running totals at the sample edges t0 + k·dt, k = 0..n (arrays of n + 1)."""
+
+    t0: float
+    dt: float
+    s2: np.ndarray
+    s4: np.ndarray
+    valid: np.ndarray
+    settling: np.ndarray
+
+    @property
+    def t_end(self) -> float:
+        return self.t0 + (len(self.s2) - 1) * self.dt
+
+    def at(self, t: float) -> np.ndarray:
+        n = len(self.s2) - 1
+        f = min(max((t - self.t0) / self.dt, 0.0), float(n))
+        k = min(int(f), n - 1) if n > 0 else 0
+        w = f - k
+        out = np.empty(4)
+        for i, a in enumerate((self.s2, self.s4, self.valid, self.settling)):
+            out[i] = a[k] + w * (a[k + 1] - a[k]) if n > 0 else a[0]
+        return out
+
+
+@dataclass
+class _BusState:
+    bus_id: str
+    buffer: dict[int, _Block] = field(default_factory=dict)
+    watermark_s: float = -math.inf
+    processed_until_s: float | None = None
+    last_seq: int | None = None
+    rate_hz: float | None = None
+    filt: Any = None
+    reset_next: bool = True
+    settle_until_s: float = -math.inf
+    chunks: list[_Chunk] = field(default_factory=list)
+    chunk_t0: list[float] = field(default_factory=list)
+    totals: np.ndarray = field(default_factory=lambda: np.zeros(4))
+    gps_t: list[np.ndarray] = field(default_factory=list)
+    gps_v: list[np.ndarray] = field(default_factory=list)
+    gps_h: list[np.ndarray] = field(default_factory=list)
+    gps_lat: list[np.ndarray] = field(default_factory=list)
+    gps_lon: list[np.ndarray] = field(default_factory=list)
+    crossings: list[Any] = field(default_factory=list)
+
+    def cum(self, t: float) -> np.ndarray:
+        """Running totals (Σa²dt, Σa⁴dt, valid s, settling s) at event time t."""
+        if not self.chunks:
+            return np.zeros(4)
+        i = bisect.bisect_right(self.chunk_t0, t) - 1
+        if i < 0:
+            return self.chunks[0].at(self.chunks[0].t0)
+        return self.chunks[i].at(t)
+
+
+class Windowing:
+    """W_k-weighted seat acceleration per bus, cut by matcher crossings into `Pass` records.
+
+    ``calibration_tables`` maps bus type → CalibrationTable (``"default"`` or PAPER_TABLE8 when a
+    type is missing); ``bus_types`` maps bus id → bus type.
+    """
+
+    def __init__(
+        self,
+        calibration_tables: Mapping[str, Any] | None = None,
+        bus_types: Mapping[str, str] | None = None,
+        default_bus_type: str = "default",
+        lateness_s: float = 30.0,
+        retain_s: float = 300.0,
+        rules: FlagRules = FlagRules(),
+    ) -> None:
+        self.tables = dict(calibration_tables or {})
+        self.bus_types = dict(bus_types or {})
+        self.default_bus_type = default_bus_type
+        self.lateness_s = float(lateness_s)
+        self.retain_s = float(retain_s)
+        self.rules = rules
+        self._buses: dict[str, _BusState] = {}
+        self.stats = {"blocks": 0, "duplicates": 0, "late_dropped": 0, "resets": 0, "passes": 0}
+
+    # --- input ----------------------------------------------------------------------------
+    def _bus(self, bus: str) -> _BusState:
+        st = self._buses.get(bus)
+        if st is None:
+            st = self._buses[bus] = _BusState(bus)
+        return st
+
+    def add_accel(self, bus: str, t0_s: float, rate_hz: float, samples: np.ndarray, seq: int | None = None,
+                  gravity_included: bool = False) -> None:
+        """Buffer one block of vertical seat acceleration (m/s²) starting at event time t0_s."""
+        if not (rate_hz > 0 and math.isfinite(rate_hz)):
+            raise ValueError(f"bus {bus}: accel block at t0={t0_s}: bad rate_hz {rate_hz!r}")
+        x = np.asarray(samples, dtype=float).ravel()
+        if x.size == 0:
+            return
+        st = self._bus(bus)
+        key = int(round(t0_s * 1e9))
+        if st.processed_until_s is not None and t0_s < st.processed_until_s - 0.5 / rate_hz:
+            if key in st.buffer or self._was_processed(st, t0_s):
+                self.stats["duplicates"] += 1
+            else:
+                self.stats["late_dropped"] += 1
+                log.warning("bus %s: accel block t0=%.3f s arrived after its place was processed (later than "
+                            "lateness %.0f s): not used", bus, t0_s, self.lateness_s)
+            return
+        if key in st.buffer:
+            self.stats["duplicates"] += 1
+            return
+        st.buffer[key] = _Block(float(t0_s), float(rate_hz), x, seq, gravity_included)
+        st.watermark_s = max(st.watermark_s, t0_s + x.size / rate_hz)
+        self._release(st, final=False)
+
+    @staticmethod
+    def _was_processed(st: _BusState, t0_s: float) -> bool:
+        """Does t0 fall inside a processed chunk (a re-send), rather than in a gap we skipped?"""
+        i = bisect.bisect_right(st.chunk_t0, t0_s + 1e-9) - 1
+        return i >= 0 and t0_s < st.chunks[i].t_end - 1e-9
+
+    def add_gps(self, bus: str, t_s: Any, speed_mps: Any = None, hdop: Any = None, lat: Any = None, lon: Any = None) -> None:
+        """Buffer GPS fixes (arrays or scalars) for pass speed, stops, braking and GPS quality."""
+        t = np.atleast_1d(np.asarray(t_s, float))
+        nan = np.full(t.shape, np.nan)
+        as_arr = lambda v: nan if v is None else np.broadcast_to(np.asarray(v, float), t.shape).astype(float)  # noqa: E731
+        st = self._bus(bus)
+        st.gps_t.append(t)
+        st.gps_v.append(as_arr(speed_mps))
+        st.gps_h.append(as_arr(hdop))
+        st.gps_lat.append(as_arr(lat))
+        st.gps_lon.append(as_arr(lon))
+
+    def on_gap(self, bus: str) -> None:
+        """The sender said data is missing (e.g. spool overflow): release what is buffered now and
+        reset the filter before the next block, rather than waiting for the watermark."""
+        st = self._bus(bus)
+        self._release(st, final=True)
+        st.reset_next = True
+
+    def add_crossings(self, crossings: Iterable[Any]) -> list[Pass]:
+        """Queue matcher crossings; returns the passes that are ready now."""
+        for c in crossings:
+            self._bus(c.bus_id).crossings.append(c)
+        return self.poll()
+
+    def poll(self) -> list[Pass]:
+        out: list[Pass] = []
+        for st in self._buses.values():
+            out.extend(self._emit(st, final=False))
+        return out
+
+    def flush(self, bus: str | None = None) -> list[Pass]:
+        """End of data (or of a bus's run): release every buffered block and build every pass."""
+        out: list[Pass] = []
+        for st in ([self._bus(bus)] if bus is not None else list(self._buses.values())):
+            self._release(st, final=True)
+            out.extend(self._emit(st, final=True))
+        return out
+
+    def bus_ids(self) -> list[str]:
+        return sorted(self._buses)
+
+    def retained_chunks(self, bus: str) -> int:
+        return len(self._bus(bus).chunks)
+
+    # --- processing -----------------------------------------------------------------------
+    def _release(self, st: _BusState, final: bool) -> None:
+        for key in sorted(st.buffer):
+            b = st.buffer[key]
+            contiguous = st.processed_until_s is not None and (
+                (b.seq is not None and st.last_seq is not None and b.seq == st.last_seq + 1)
+                or abs(b.t0_s - st.processed_until_s) <= 0.5 / b.rate_hz
+            )
+            if not (final or contiguous or b.t0_s <= st.watermark_s - self.lateness_s):
+                break
+            del st.buffer[key]
+            self._process(st, b)
+
+    def _process(self, st: _BusState, b: _Block) -> None:
+        self.stats["blocks"] += 1
+        dt = 1.0 / b.rate_hz
+        if st.processed_until_s is not None and b.t0_s < st.processed_until_s - 0.5 * dt:
+            self.stats["late_dropped"] += 1  # overlaps what was processed (clock step back)
+            log.warning("bus %s: accel block t0=%.3f s overlaps processed data: not used", st.bus_id, b.t0_s)
+            return
+        if st.filt is None or st.rate_hz != b.rate_hz:
+            st.filt = WkFilter(b.rate_hz, 1)
+            st.rate_hz = b.rate_hz
+            st.reset_next = True
+        if st.processed_until_s is None or abs(b.t0_s - st.processed_until_s) > 1.5 * dt:
+            st.reset_next = True
+        if b.seq is not None and st.last_seq is not None and b.seq != st.last_seq + 1:
+            st.reset_next = True
+        x = b.samples - G if b.gravity_included else b.samples
+        finite = np.isfinite(x)
+        if finite.all():
+            runs = [(0, x.size)]
+        else:  # NaN runs are gaps: split, reset after each
+            edges = np.flatnonzero(np.diff(np.concatenate(([0], finite.astype(np.int8), [0]))))
+            runs = list(zip(edges[0::2], edges[1::2]))
+        for k, (i0, i1) in enumerate(runs):
+            if k > 0 or i0 > 0:
+                st.reset_next = True
+            self._process_run(st, b.t0_s + i0 * dt, dt, x[i0:i1])
+        st.processed_until_s = b.t_end_s
+        st.last_seq = b.seq if b.seq is not None else st.last_seq
+
+    def _process_run(self, st: _BusState, t0: float, dt: float, x: np.ndarray) -> None:
+        if st.reset_next:
+            st.filt.reset()
+            st.settle_until_s = t0 + float(getattr(st.filt, "settle_s", 5.0))
+            st.reset_next = False
+            self.stats["resets"] += 1
+        y = np.asarray(st.filt.process(x), float)
+        t = t0 + dt * np.arange(x.size)
+        settling = t < st.settle_until_s
+        valid = ~settling
+        y2 = y * y * dt
+        parts = [np.where(valid, y2, 0.0), np.where(valid, y2 * y * y, 0.0), valid * dt, settling * dt]
+        arrays = []
+        for i, p in enumerate(parts):
+            a = np.empty(x.size + 1)
+            a[0] = st.totals[i]
+            np.cumsum(p, out=a[1:])
+            a[1:] += st.totals[i]
+            arrays.append(a)
+        st.totals = np.array([a[-1] for a in arrays])
+        st.chunks.append(_Chunk(t0, dt, *arrays))
+        st.chunk_t0.append(t0)
+
+    def _trim(self, st: _BusState) -> None:
+        if st.processed_until_s is None:
+            return
+        horizon = st.processed_until_s - self.retain_s
+        if st.crossings:
+            horizon = min(horizon, min(c.t_enter_s for c in st.crossings))
+        k = bisect.bisect_right([c.t_end for c in st.chunks], horizon)
+        if k > 0:
+            del st.chunks[:k]
+            del st.chunk_t0[:k]
+        if st.gps_t:
+            self._gps(st)  # consolidates
+            t = st.gps_t[0]
+            keep = t >= horizon - 10.0
+            for lst in (st.gps_t, st.gps_v, st.gps_h, st.gps_lat, st.gps_lon):
+                lst[0] = lst[0][keep]
+
+    @staticmethod
+    def _gps(st: _BusState) -> tuple[np.ndarray, ...]:
+        """Consolidate the bus's fixes: sorted by time, duplicates (same t) removed."""
+        if len(st.gps_t) > 1 or (st.gps_t and np.any(np.diff(st.gps_t[0]) <= 0)):
+            arrs = [np.concatenate(lst) for lst in (st.gps_t, st.gps_v, st.gps_h, st.gps_lat, st.gps_lon)]
+            _, idx = np.unique(arrs[0], return_index=True)
+            for lst, a in zip((st.gps_t, st.gps_v, st.gps_h, st.gps_lat, st.gps_lon), arrs):
+                lst[:] = [a[idx]]
+        if not st.gps_t:
+            return tuple(np.empty(0) for _ in range(5))
+        return st.gps_t[0], st.gps_v[0], st.gps_h[0], st.gps_lat[0], st.gps_lon[0]
+
+    def _emit(self, st: _BusState, final: bool) -> list[Pass]:
+        ready, waiting = [], []
+        for c in st.crossings:
+            if final or (st.processed_until_s is not None and st.processed_until_s >= c.t_exit_s):
+                ready.append(c)
+            else:
+                waiting.append(c)
+        st.crossings = waiting
+        ready.sort(key=lambda c: (c.t_enter_s, c.segment_id))
+        out = [self._build(st, c) for c in ready]
+        self.stats["passes"] += len(out)
+        self._trim(st)
+        return out
+
+    # --- pass building --------------------------------------------------------------------
+    def _build(self, st: _BusState, c: Any) -> Pass:
+        r = self.rules
+        ta, tb = float(c.t_enter_s), float(c.t_exit_s)
+        span = max(tb - ta, 1e-9)
+        d = st.cum(tb) - st.cum(ta)
+        s2, s4, valid_s, settling_s = (max(float(v), 0.0) for v in d)
+        bri = math.sqrt(s2 / valid_s) if valid_s > 0 else float("nan")
+        vdv = s4 ** 0.25 if valid_s > 0 else float("nan")
+        coverage = min(valid_s / span, 1.0)
+        missing = max(span - valid_s - settling_s, 0.0) / span
+
+        speed_mps, speed_sd, min_v, min_accel, hdop_med = self._gps_stats(st, ta, tb, c)
+        speed_kmh = speed_mps * 3.6
+        bus_type = self.bus_types.get(st.bus_id, self.default_bus_type)
+        table = self.tables.get(bus_type) or self.tables.get("default") or PAPER_TABLE8
+        iri, sigma = (float("nan"), float("nan"))
+        if math.isfinite(bri) and math.isfinite(speed_kmh) and speed_kmh > 0:
+            iri_a, sig_a = table.iri_from_bri(np.array([bri]), np.array([speed_kmh]))
+            iri, sigma = float(np.ravel(iri_a)[0]), float(np.ravel(sig_a)[0])
+            if math.isfinite(speed_sd) and speed_sd > 0:
+                # speed policy: a pass whose speed varies maps BRI through a spread of b1(v)
+                b = np.ravel(table.b1_at(np.array([speed_kmh - speed_sd * 3.6, speed_kmh, speed_kmh + speed_sd * 3.6])))
+                rel = abs(b[2] - b[0]) / (2 * b[1]) if b[1] > 0 else 0.0
+                sigma = math.hypot(sigma, iri * rel)
+
+        se, sx = float(getattr(c, "sigma_enter_s", 0.0) or 0.0), float(getattr(c, "sigma_exit_s", 0.0) or 0.0)
+        sigma_t = math.hypot(se, sx)
+        gq = float(getattr(c, "gps_quality", 1.0))
+        flags: set[str] = set()
+        if not (r.speed_min_kmh <= speed_kmh <= r.speed_max_kmh):
+            flags.add("speed_out_of_range")
+        if math.isfinite(min_v) and min_v < r.stop_speed_mps:
+            flags.add("stop_inside")
+        if math.isfinite(min_accel) and min_accel < -r.hard_brake_mps2:
+            flags.add("hard_braking")
+        if missing > r.max_missing_frac:
+            flags.add("accel_gap")
+        if settling_s / span > r.max_settling_frac:
+            flags.add("filter_settling")
+        if (math.isfinite(gq) and gq < r.min_gps_quality) or (math.isfinite(hdop_med) and hdop_med > r.max_hdop) \
+                or sigma_t > r.max_sigma_t_frac * span:
+            flags.add("poor_gps")
+        if not bool(getattr(c, "complete", True)) or coverage < r.min_coverage:
+            flags.add("partial_coverage")
+        return Pass(
+            segment_id=str(c.segment_id), bus_id=st.bus_id, bus_type=bus_type, t_enter_s=ta, t_exit_s=tb,
+            speed_kmh=speed_kmh, speed_sd_kmh=speed_sd * 3.6, coverage=coverage, gps_quality=gq, sigma_t_s=sigma_t,
+            bri_m_s2=bri, vdv=vdv, iri_m_per_km=iri, iri_sigma=sigma,
+            ride_quality_class=ride_quality_class(bri) if math.isfinite(bri) else "",
+            lta_class=lta_class(iri) if math.isfinite(iri) else "", flags=order_flags(flags),
+        )
+
+    def _gps_stats(self, st: _BusState, ta: float, tb: float, c: Any) -> tuple[float, float, float, float, float]:
+        """Mean speed, speed sd, min speed and min dv/dt (braking) inside [ta, tb], median HDOP."""
+        t, v, h, lat, lon = self._gps(st)
+        mean = float(getattr(c, "mean_speed_mps", float("nan")))
+        if t.size == 0:
+            return mean, float("nan"), float("nan"), float("nan"), float("nan")
+        v = v.copy()
+        need = ~np.isfinite(v)
+        if need.any() and t.size > 1:  # speed not reported: from positions (haversine)
+            dist = _haversine(lat[:-1], lon[:-1], lat[1:], lon[1:])
+            vv = dist / np.maximum(np.diff(t), 1e-9)
+            derived = np.concatenate(([vv[0]], 0.5 * (vv[:-1] + vv[1:]), [vv[-1]])) if vv.size > 1 else np.repeat(vv, 2)
+            v[need] = derived[need]
+        inside = (t >= ta) & (t <= tb)
+        vin = v[inside]
+        vin = vin[np.isfinite(vin)]
+        if not math.isfinite(mean):
+            mean = float(vin.mean()) if vin.size else float("nan")
+        sd = float(vin.std(ddof=1)) if vin.size > 1 else (0.0 if vin.size == 1 else float("nan"))
+        vmin = float(vin.min()) if vin.size else float("nan")
+        # braking: derivative between consecutive fixes whose interval overlaps the pass
+        ok = np.isfinite(v)
+        tt, vv2 = t[ok], v[ok]
+        amin = float("nan")
+        if tt.size > 1:
+            acc = np.diff(vv2) / np.maximum(np.diff(tt), 1e-9)
+            ov = (tt[1:] > ta) & (tt[:-1] < tb)
+            if ov.any():
+                amin = float(acc[ov].min())
+        hin = h[inside]
+        hin = hin[np.isfinite(hin)]
+        return mean, sd, vmin, amin, float(np.median(hin)) if hin.size else float("nan")
+
+
+def _haversine(lat1: np.ndarray, lon1: np.ndarray, lat2: np.ndarray, lon2: np.ndarray) -> np.ndarray:
+    r = 6371008.8
+    p1, p2 = np.radians(lat1), np.radians(lat2)
+    dp, dl = p2 - p1, np.radians(lon2 - lon1)
+    a = np.sin(dp / 2) ** 2 + np.cos(p1) * np.cos(p2) * np.sin(dl / 2) ** 2
+    return 2 * r * np.arcsin(np.sqrt(np.clip(a, 0, 1)))

@@ -1,0 +1,68 @@
+"""Plain records the store holds. They know nothing of numpy, Zenoh or the wire: a server
+database implementation only needs these."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field, fields
+from typing import Any
+
+
+@dataclass(frozen=True)
+class SegmentRecord:
+    """One stable 100 m segment of the network (geometry as a GeoJSON LineString dict, WGS84)."""
+
+    segment_id: str
+    road_name: str = ""
+    road_class: str = ""
+    direction: str = ""
+    chainage_from_m: float = 0.0
+    chainage_to_m: float = 0.0
+    length_m: float = 0.0
+    geometry: dict[str, Any] | None = None
+
+
+@dataclass(frozen=True)
+class PassRecord:
+    """One bus's pass over one segment, as stored. Natural key: (bus_id, segment_id, t_enter_ns).
+
+    Times are event time (bus clock) in integer nanoseconds in the key so that a re-sent or replayed
+    pass lands on exactly the same row (floats would make the key fragile).
+    """
+
+    segment_id: str
+    bus_id: str
+    t_enter_ns: int
+    t_exit_ns: int
+    bus_type: str = ""
+    speed_kmh: float = float("nan")
+    speed_sd_kmh: float = float("nan")
+    coverage: float = float("nan")
+    gps_quality: float = float("nan")
+    sigma_t_s: float = float("nan")
+    bri_m_s2: float = float("nan")
+    vdv_m_s175: float = float("nan")
+    iri_m_per_km: float = float("nan")
+    iri_sigma: float = float("nan")
+    ride_quality_class: str = ""
+    lta_class: str = ""
+    flags: tuple[str, ...] = field(default_factory=tuple)
+
+    @property
+    def usable(self) -> bool:
+        return not self.flags
+
+    @property
+    def key(self) -> tuple[str, str, int]:
+        return (self.bus_id, self.segment_id, self.t_enter_ns)
+
+
+PASS_COLUMNS: list[str] = [f.name for f in fields(PassRecord)]
+
+
+@dataclass(frozen=True)
+class AggregateRecord:
+    """Finalised statistics of one segment (see pipeline.passes.aggregate for their meaning)."""
+
+    segment_id: str
+    properties: dict[str, Any]
+    updated_at: float = 0.0

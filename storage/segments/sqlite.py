@@ -1,0 +1,277 @@
+"""SQLite implementation of the segment store: one file, WAL journal, schema versioned with
+``PRAGMA user_version`` and forward-only migrations.
+
+Why these choices:
+* Passes are keyed by their natural key (bus_id, segment_id, t_enter_ns): a re-sent or replayed pass
+  is an UPSERT onto the same row, so the store's content has an exactly-once effect whatever the
+  delivery guarantee upstream.
+* Every query orders explicitly (segment_id, then time, then bus) so output is deterministic.
+* ``changed_since`` works on ``updated_at`` (wall-clock seconds when the aggregate row last changed
+  its content); rewriting an identical aggregate does not bump it.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import sqlite3
+import time
+from pathlib import Path
+from typing import Any, Callable, Iterable
+
+from busride.errors import UserError
+from storage.segments.model import AggregateRecord, PassRecord, SegmentRecord
+
+SCHEMA_VERSION = 2
+
+# Forward migrations: MIGRATIONS[v] takes a database at version v to v + 1.
+MIGRATIONS: dict[int, list[str]] = {
+    0: [
+        """CREATE TABLE segments (
+            segment_id TEXT PRIMARY KEY,
+            road_name TEXT NOT NULL DEFAULT '',
+            road_class TEXT NOT NULL DEFAULT '',
+            direction TEXT NOT NULL DEFAULT '',
+            chainage_from_m REAL NOT NULL DEFAULT 0,
+            chainage_to_m REAL NOT NULL DEFAULT 0,
+            length_m REAL NOT NULL DEFAULT 0,
+            geometry TEXT
+        )""",
+        """CREATE TABLE passes (
+            bus_id TEXT NOT NULL,
+            segment_id TEXT NOT NULL,
+            t_enter_ns INTEGER NOT NULL,
+            t_exit_ns INTEGER NOT NULL,
+            bus_type TEXT NOT NULL DEFAULT '',
+            speed_kmh REAL, speed_sd_kmh REAL, coverage REAL, gps_quality REAL, sigma_t_s REAL,
+            bri_m_s2 REAL, vdv_m_s175 REAL, iri_m_per_km REAL, iri_sigma REAL,
+            ride_quality_class TEXT NOT NULL DEFAULT '',
+            lta_class TEXT NOT NULL DEFAULT '',
+            flags TEXT NOT NULL DEFAULT '',
+            PRIMARY KEY (bus_id, segment_id, t_enter_ns)
+        ) WITHOUT ROWID""",
+        "CREATE INDEX passes_by_segment ON passes (segment_id, t_enter_ns)",
+        """CREATE TABLE aggregates (
+            segment_id TEXT PRIMARY KEY,
+            properties TEXT NOT NULL,
+            updated_at REAL NOT NULL
+        )""",
+    ],
+    # v2: planners ask "what changed since T" and "worst N": index both.
+    1: [
+        "CREATE INDEX aggregates_by_update ON aggregates (updated_at)",
+        "ALTER TABLE aggregates ADD COLUMN iri_m_per_km REAL",
+        "ALTER TABLE aggregates ADD COLUMN measured INTEGER NOT NULL DEFAULT 0",
+        "CREATE INDEX aggregates_by_iri ON aggregates (measured, iri_m_per_km)",
+    ],
+}
+
+_PASS_COLS = [
+    "bus_id", "segment_id", "t_enter_ns", "t_exit_ns", "bus_type", "speed_kmh", "speed_sd_kmh",
+    "coverage", "gps_quality", "sigma_t_s", "bri_m_s2", "vdv_m_s175", "iri_m_per_km", "iri_sigma",
+    "ride_quality_class", "lta_class", "flags",
+]
+
+
+def _num(v: float) -> float | None:
+    """SQLite has no NaN: store it as NULL and read NULL back as NaN."""
+    return None if v is None or (isinstance(v, float) and not math.isfinite(v)) else float(v)
+
+
+def _unnum(v: Any) -> float:
+    return float("nan") if v is None else float(v)
+
+
+class SegmentStore:
+    """The segment store on one SQLite file. Safe to open from several processes (WAL); one
+    writer at a time, as SQLite allows. ``clock`` gives ``updated_at`` (injectable for tests)."""
+
+    def __init__(self, path: str | Path, clock: Callable[[], float] = time.time) -> None:
+        self.path = Path(path)
+        self._clock = clock
+        try:
+            self._db = sqlite3.connect(str(self.path), timeout=30.0, isolation_level=None, check_same_thread=False)
+            self._db.execute("PRAGMA journal_mode=WAL")
+            self._db.execute("PRAGMA synchronous=NORMAL")
+            self._migrate()
+        except sqlite3.DatabaseError as exc:
+            raise UserError(f"{self.path}: not a busride segment store ({exc})") from exc
+
+    # --- schema ---------------------------------------------------------------------------
+    @property
+    def schema_version(self) -> int:
+        return int(self._db.execute("PRAGMA user_version").fetchone()[0])
+
+    def _migrate(self) -> None:
+        version = self.schema_version
+        if version > SCHEMA_VERSION:
+            raise UserError(f"{self.path}: schema version {version} is newer than this busride ({SCHEMA_VERSION})")
+        while version < SCHEMA_VERSION:
+            with self._tx():
+                for stmt in MIGRATIONS[version]:
+                    self._db.execute(stmt)
+                version += 1
+                self._db.execute(f"PRAGMA user_version={version}")
+
+    def _tx(self):
+        return _Transaction(self._db)
+
+    # --- segments -------------------------------------------------------------------------
+    def upsert_segments(self, segments: Iterable[SegmentRecord]) -> int:
+        rows = [
+            (s.segment_id, s.road_name, s.road_class, s.direction, float(s.chainage_from_m), float(s.chainage_to_m),
+             float(s.length_m), json.dumps(s.geometry, separators=(",", ":")) if s.geometry else None)
+            for s in segments
+        ]
+        with self._tx():
+            self._db.executemany(
+                """INSERT INTO segments VALUES (?,?,?,?,?,?,?,?)
+                   ON CONFLICT(segment_id) DO UPDATE SET road_name=excluded.road_name, road_class=excluded.road_class,
+                   direction=excluded.direction, chainage_from_m=excluded.chainage_from_m,
+                   chainage_to_m=excluded.chainage_to_m, length_m=excluded.length_m, geometry=excluded.geometry""",
+                rows,
+            )
+        return len(rows)
+
+    @staticmethod
+    def _segment(row: tuple) -> SegmentRecord:
+        return SegmentRecord(row[0], row[1], row[2], row[3], row[4], row[5], row[6], json.loads(row[7]) if row[7] else None)
+
+    def segments(self) -> list[SegmentRecord]:
+        return [self._segment(r) for r in self._db.execute("SELECT * FROM segments ORDER BY segment_id")]
+
+    def segment(self, segment_id: str) -> SegmentRecord | None:
+        row = self._db.execute("SELECT * FROM segments WHERE segment_id=?", (segment_id,)).fetchone()
+        return self._segment(row) if row else None
+
+    # --- passes ---------------------------------------------------------------------------
+    def upsert_passes(self, passes: Iterable[PassRecord]) -> set[str]:
+        """Insert or replace passes by natural key; returns the segment ids whose passes changed."""
+        rows = []
+        for p in passes:
+            rows.append((
+                p.bus_id, p.segment_id, int(p.t_enter_ns), int(p.t_exit_ns), p.bus_type, _num(p.speed_kmh),
+                _num(p.speed_sd_kmh), _num(p.coverage), _num(p.gps_quality), _num(p.sigma_t_s), _num(p.bri_m_s2),
+                _num(p.vdv_m_s175), _num(p.iri_m_per_km), _num(p.iri_sigma), p.ride_quality_class, p.lta_class,
+                ";".join(p.flags),
+            ))
+        if not rows:
+            return set()
+        cols = ",".join(_PASS_COLS)
+        updates = ",".join(f"{c}=excluded.{c}" for c in _PASS_COLS[3:])
+        with self._tx():
+            self._db.executemany(
+                f"INSERT INTO passes ({cols}) VALUES ({','.join('?' * len(_PASS_COLS))}) "
+                f"ON CONFLICT(bus_id, segment_id, t_enter_ns) DO UPDATE SET {updates}",
+                rows,
+            )
+        return {r[1] for r in rows}
+
+    @staticmethod
+    def _pass(row: tuple) -> PassRecord:
+        d = dict(zip(_PASS_COLS, row))
+        for k in ("speed_kmh", "speed_sd_kmh", "coverage", "gps_quality", "sigma_t_s", "bri_m_s2", "vdv_m_s175",
+                  "iri_m_per_km", "iri_sigma"):
+            d[k] = _unnum(d[k])
+        d["flags"] = tuple(f for f in d["flags"].split(";") if f)
+        return PassRecord(**d)
+
+    def passes(self, segment_id: str | None = None, usable_only: bool = False) -> list[PassRecord]:
+        sql = f"SELECT {','.join(_PASS_COLS)} FROM passes"
+        where, args = [], []
+        if segment_id is not None:
+            where.append("segment_id=?")
+            args.append(segment_id)
+        if usable_only:
+            where.append("flags=''")
+        if where:
+            sql += " WHERE " + " AND ".join(where)
+        sql += " ORDER BY segment_id, t_enter_ns, bus_id"
+        return [self._pass(r) for r in self._db.execute(sql, args)]
+
+    def history(self, segment_id: str) -> list[PassRecord]:
+        """Every pass over one segment, oldest first (usable or not: the planner sees why)."""
+        return self.passes(segment_id)
+
+    def pass_count(self) -> int:
+        return int(self._db.execute("SELECT COUNT(*) FROM passes").fetchone()[0])
+
+    # --- aggregates -----------------------------------------------------------------------
+    def upsert_aggregates(self, aggregates: Iterable[AggregateRecord]) -> None:
+        now = self._clock()
+        with self._tx():
+            for a in aggregates:
+                text = json.dumps(_json_clean(a.properties), sort_keys=True, separators=(",", ":"))
+                old = self._db.execute("SELECT properties FROM aggregates WHERE segment_id=?", (a.segment_id,)).fetchone()
+                if old and old[0] == text:
+                    continue  # unchanged content keeps its updated_at: changed_since stays meaningful
+                iri = _num(a.properties.get("iri_m_per_km"))
+                measured = 1 if a.properties.get("measured") else 0
+                self._db.execute(
+                    """INSERT INTO aggregates (segment_id, properties, updated_at, iri_m_per_km, measured)
+                       VALUES (?,?,?,?,?) ON CONFLICT(segment_id) DO UPDATE SET properties=excluded.properties,
+                       updated_at=excluded.updated_at, iri_m_per_km=excluded.iri_m_per_km, measured=excluded.measured""",
+                    (a.segment_id, text, now, iri, measured),
+                )
+
+    @staticmethod
+    def _aggregate(row: tuple) -> AggregateRecord:
+        return AggregateRecord(row[0], json.loads(row[1]), float(row[2]))
+
+    def aggregates(self) -> list[AggregateRecord]:
+        return [self._aggregate(r) for r in self._db.execute("SELECT segment_id, properties, updated_at FROM aggregates ORDER BY segment_id")]
+
+    def aggregate(self, segment_id: str) -> AggregateRecord | None:
+        row = self._db.execute("SELECT segment_id, properties, updated_at FROM aggregates WHERE segment_id=?", (segment_id,)).fetchone()
+        return self._aggregate(row) if row else None
+
+    def worst(self, n: int, key: str = "iri_m_per_km", measured_only: bool = True) -> list[AggregateRecord]:
+        """The n segments with the highest ``key`` (ties broken by segment id)."""
+        if key == "iri_m_per_km":
+            sql = "SELECT segment_id, properties, updated_at FROM aggregates WHERE iri_m_per_km IS NOT NULL"
+            if measured_only:
+                sql += " AND measured=1"
+            sql += " ORDER BY iri_m_per_km DESC, segment_id LIMIT ?"
+            return [self._aggregate(r) for r in self._db.execute(sql, (int(n),))]
+        rows = [a for a in self.aggregates() if (a.properties.get("measured") or not measured_only) and a.properties.get(key) is not None]
+        rows.sort(key=lambda a: (-float(a.properties[key]), a.segment_id))
+        return rows[: int(n)]
+
+    def changed_since(self, t: float) -> list[AggregateRecord]:
+        """Aggregates whose content changed at or after wall-clock time ``t`` (unix seconds)."""
+        sql = "SELECT segment_id, properties, updated_at FROM aggregates WHERE updated_at >= ? ORDER BY updated_at, segment_id"
+        return [self._aggregate(r) for r in self._db.execute(sql, (float(t),))]
+
+    def close(self) -> None:
+        self._db.close()
+
+    def __enter__(self) -> "SegmentStore":
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
+
+
+def _json_clean(v: Any) -> Any:
+    if isinstance(v, float) and not math.isfinite(v):
+        return None
+    if isinstance(v, dict):
+        return {k: _json_clean(x) for k, x in v.items()}
+    if isinstance(v, (list, tuple)):
+        return [_json_clean(x) for x in v]
+    if hasattr(v, "item") and callable(v.item):
+        return _json_clean(v.item())
+    return v
+
+
+class _Transaction:
+    """BEGIN IMMEDIATE … COMMIT/ROLLBACK (autocommit connection: we control transactions)."""
+
+    def __init__(self, db: sqlite3.Connection) -> None:
+        self._db = db
+
+    def __enter__(self) -> None:
+        self._db.execute("BEGIN IMMEDIATE")
+
+    def __exit__(self, exc_type, exc, tb) -> None:
+        self._db.execute("COMMIT" if exc_type is None else "ROLLBACK")
