@@ -212,6 +212,13 @@ class Windowing:
             out.extend(self._emit(st, final=True))
         return out
 
+    def overall_a_wz(self, bus: str) -> float:
+        """a_wz over everything processed for the bus (settling samples excluded)."""
+        st = self._buses.get(bus)
+        if st is None or st.totals[2] <= 0:
+            return float("nan")
+        return math.sqrt(st.totals[0] / st.totals[2])
+
     def bus_ids(self) -> list[str]:
         return sorted(self._buses)
 
