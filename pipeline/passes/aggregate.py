@@ -24,6 +24,7 @@ from pipeline.passes._science import lta_class, ride_quality_class
 SECONDS_PER_MONTH = 30.4375 * 86400.0
 DEFAULT_MIN_PASSES = 3
 _MAX_TREND_POINTS = 400  # Theil–Sen on at most this many passes (evenly spaced in time order)
+_MAD_SCALE = 1.0 / 0.6744897501960817  # MAD → σ for normal data (1/Φ⁻¹(¾))
 
 
 @dataclass
@@ -161,8 +162,8 @@ def finalize(agg: SegmentAggregate, min_passes: int = DEFAULT_MIN_PASSES, confid
     blo, bhi = median_ci(bri_s, confidence)
     span_days = max((t.max() - t.min()) / 86400.0, 1.0)  # at least one day: avoid inflating a burst
     props.update(
-        iri_m_per_km=iri_med, iri_ci_low=ilo, iri_ci_high=ihi, iri_mad=float(1.4826 * np.median(np.abs(iri - iri_med))),
-        bri_m_s2=bri_med, bri_ci_low=blo, bri_ci_high=bhi, bri_mad=float(1.4826 * np.median(np.abs(bri - bri_med))),
+        iri_m_per_km=iri_med, iri_ci_low=ilo, iri_ci_high=ihi, iri_mad=float(_MAD_SCALE * np.median(np.abs(iri - iri_med))),
+        bri_m_s2=bri_med, bri_ci_low=blo, bri_ci_high=bhi, bri_mad=float(_MAD_SCALE * np.median(np.abs(bri - bri_med))),
         speed_kmh=float(np.median(spd)),
         trend_iri_per_month=theil_sen_per_month(t, iri) if n >= 5 and (t.max() - t.min()) >= 86400.0 else nan,
         passes_per_day=float(n / span_days),
