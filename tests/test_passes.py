@@ -110,7 +110,7 @@ def test_settling_after_start_flags_first_pass():
 
 
 def test_flags_are_in_documented_order_and_record_round_trip():
-    p = Pass("s", "b", "default", 1.5, 11.5, 40, 1, 1, 1, 0.1, 0.5, 0.7, 3.5, 0.5, "good/fair", "marginal",
+    p = Pass("s", "b", "default", 1.5, 11.5, 40, 1, 1, 1, 0.1, 0.5, 0.7, 3.5, 0.5, "good-fair", "marginal",
              ["stop_inside", "poor_gps"])
     r = p.to_record()
     assert r.t_enter_ns == 1_500_000_000 and r.flags == ("stop_inside", "poor_gps")

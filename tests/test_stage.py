@@ -42,7 +42,7 @@ def _run_stage(path, msgs):
 
 
 def test_resent_and_out_of_order_give_same_store(tmp_path):
-    runs = [make_run(duration_s=100, fs=50, seed=s, t0=1_700_000_000.0 + s * 3) for s in (1, 2)]
+    runs = [make_run(duration_s=100, fs=100, seed=s, t0=1_700_000_000.0 + s * 3) for s in (1, 2)]
     msgs = sorted(_messages(runs[0], "bus1") + _messages(runs[1], "bus2"), key=lambda m: m.t_ns)
     ref, stage = _run_stage(tmp_path / "a.db", msgs)
     assert len(ref[0]) >= 16 and stage.stats["passes"] == len(ref[0])
@@ -72,7 +72,7 @@ def test_resent_and_out_of_order_give_same_store(tmp_path):
 
 
 def test_records_take_the_same_path(tmp_path):
-    run = make_run(duration_s=60, fs=50, seed=3)
+    run = make_run(duration_s=60, fs=100, seed=3)
     msgs = _messages(run, "bus1")
     ref, _ = _run_stage(tmp_path / "a.db", msgs)
     recs = []

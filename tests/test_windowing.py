@@ -113,7 +113,7 @@ def test_late_block_beyond_lateness_is_counted_not_merged():
 
 
 def test_passes_wait_for_accel_and_state_is_trimmed():
-    run = make_run(duration_s=400, fs=50, seed=7)
+    run = make_run(duration_s=400, fs=100, seed=7)
     w = Windowing(retain_s=60.0)
     w.add_gps("b", run.t_gps, run.speed, 1.0)
     cs = _crossings("b", run.t_accel[0], 30)
@@ -131,3 +131,13 @@ def test_passes_wait_for_accel_and_state_is_trimmed():
 def test_bad_rate_is_an_error():
     with pytest.raises(ValueError, match="bad rate_hz"):
         Windowing().add_accel("b", 0.0, 0.0, np.zeros(10))
+
+
+def test_unsupported_rate_is_counted_as_gap_not_crash():
+    w = Windowing()
+    w.add_accel("b", 0.0, 10.0, np.zeros(10))  # 10 Hz: too slow for W_k up to 80 Hz
+    w.flush()
+    assert w.stats["rejected"] == 1
+    w.add_accel("b", 1.0, 100.0, np.zeros(100))
+    w.flush()
+    assert w.stats["blocks"] == 2 and w.retained_chunks("b") == 1

@@ -116,7 +116,7 @@ if not HAVE_SCIENCE_RQ:
         speed, IRI_threshold(v) = BRI_threshold / b1(v)."""
         if not math.isfinite(bri):
             return ""
-        return "very good" if bri < 0.315 else "good/fair" if bri < 0.63 else "mediocre" if bri < 0.9 else "poor"
+        return "very good" if bri < 0.315 else "good-fair" if bri < 0.63 else "mediocre" if bri < 0.9 else "poor"
 
     def lta_class(iri: float) -> str:  # type: ignore[no-redef]
         if not math.isfinite(iri):

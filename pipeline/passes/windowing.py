@@ -133,7 +133,7 @@ class Windowing:
         self.retain_s = float(retain_s)
         self.rules = rules
         self._buses: dict[str, _BusState] = {}
-        self.stats = {"blocks": 0, "duplicates": 0, "late_dropped": 0, "resets": 0, "passes": 0}
+        self.stats = {"blocks": 0, "duplicates": 0, "late_dropped": 0, "rejected": 0, "resets": 0, "passes": 0}
 
     # --- input ----------------------------------------------------------------------------
     def _bus(self, bus: str) -> _BusState:
@@ -246,7 +246,14 @@ class Windowing:
             log.warning("bus %s: accel block t0=%.3f s overlaps processed data: not used", st.bus_id, b.t0_s)
             return
         if st.filt is None or st.rate_hz != b.rate_hz:
-            st.filt = WkFilter(b.rate_hz, 1)
+            try:
+                st.filt = WkFilter(b.rate_hz, 1)
+            except ValueError as exc:  # e.g. a rate the W_k design does not support: a gap, not a crash
+                self.stats["rejected"] += 1
+                log.error("bus %s: accel block t0=%.3f s not used: %s", st.bus_id, b.t0_s, exc)
+                st.filt, st.rate_hz, st.reset_next = None, None, True
+                st.processed_until_s = b.t_end_s
+                return
             st.rate_hz = b.rate_hz
             st.reset_next = True
         if st.processed_until_s is None or abs(b.t0_s - st.processed_until_s) > 1.5 * dt:
