@@ -144,7 +144,10 @@ Object.keys(COLOURS).forEach(cls => {
 document.getElementById("summary").innerHTML = `<span id="drawn">${drawn}</span> segment lines, ` +
   `${FC.features.filter(f => f.properties.measured).length} measured.`;
 const q = new URLSearchParams(location.search);
-if (q.get("select")) select(q.get("select"));
+if (q.get("select")) {  // a real click on the segment's line (what a user does), else a plain select
+  const el = svg.querySelector(`[data-id="${CSS.escape(q.get("select"))}"]`);
+  if (el) el.dispatchEvent(new MouseEvent("click", {bubbles: true})); else select(q.get("select"));
+}
 if (q.get("hide")) q.get("hide").split(",").forEach(c => { const i = legend.querySelector(`input[data-cls="${c}"]`); if (i) { i.checked = false; i.dispatchEvent(new Event("change")); } });
 </script></body></html>
 """
