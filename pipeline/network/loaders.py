@@ -1,0 +1,334 @@
+"""Loaders: GeoJSON road lines, OSM Overpass JSON, OSM ``.osm.pbf`` (osmium), GTFS, LTA route GeoJSON.
+
+Road sources yield :class:`Way`; route sources yield :class:`Route`. :func:`load_network` sniffs
+each path and builds one :class:`Network`. Errors are ``ValueError("<path>: what")``; the CLI turns
+them into ``UserError``.
+
+Drivable OSM classes (``DRIVABLE``): motorway, trunk, primary, secondary, tertiary, unclassified,
+residential, living_street, service, road, busway, bus_guideway and the ``*_link`` ramps. Dropped:
+footway/path/cycleway/pedestrian/steps/track/construction and ``service`` = parking_aisle /
+driveway / drive-through (buses do not run there), and ways closed to motor traffic
+(``access``/``motor_vehicle``/``vehicle`` = no/private) unless ``bus``/``psv`` = yes/designated.
+
+One-way (OSM): ``oneway`` = yes/true/1 → along the way, -1/reverse → against it, no → both;
+``junction`` = roundabout/circular and ``highway`` = motorway imply one-way unless ``oneway=no``;
+``oneway:bus`` / ``oneway:psv`` = no opens the reverse direction (buses may use it).
+One-way (GeoJSON): property ``oneway`` (same values as OSM) or ``direction`` (AequilibraE /
+Coquimbo: 0 both, 1 along the geometry, -1 against it). Class from ``highway`` or ``link_type``
+(``centroid_connector`` links are model artefacts and are dropped), name from ``name``.
+"""
+
+from __future__ import annotations
+
+import csv
+import gzip
+import io
+import json
+import zipfile
+from pathlib import Path
+from typing import Iterable, Sequence
+
+import numpy as np
+
+from pipeline.network.model import Network, Route, Way, build
+
+DRIVABLE = frozenset({
+    "motorway", "trunk", "primary", "secondary", "tertiary", "unclassified", "residential", "living_street",
+    "service", "road", "busway", "bus_guideway",
+    "motorway_link", "trunk_link", "primary_link", "secondary_link", "tertiary_link",
+})
+_EXCLUDED_SERVICE = frozenset({"parking_aisle", "driveway", "drive-through", "emergency_access"})
+_NO = frozenset({"no", "private"})
+_BUS_OK = frozenset({"yes", "designated", "permissive"})
+
+
+def osm_oneway(tags: dict) -> int:
+    """The OSM one-way convention as 0 / 1 / -1 (see module doc)."""
+    ow = str(tags.get("oneway", "")).strip().lower()
+    if ow in ("yes", "true", "1"):
+        d = 1
+    elif ow in ("-1", "reverse"):
+        d = -1
+    elif ow == "no":
+        d = 0
+    else:
+        implied = tags.get("junction") in ("roundabout", "circular") or tags.get("highway") == "motorway"
+        d = 1 if implied else 0
+    if d and (tags.get("oneway:bus") == "no" or tags.get("oneway:psv") == "no"):
+        d = 0
+    return d
+
+
+def osm_drivable(tags: dict) -> bool:
+    hw = tags.get("highway")
+    if hw not in DRIVABLE:
+        return False
+    if hw == "service" and tags.get("service") in _EXCLUDED_SERVICE:
+        return False
+    closed = any(tags.get(k) in _NO for k in ("access", "motor_vehicle", "vehicle"))
+    if closed and not (tags.get("bus") in _BUS_OK or tags.get("psv") in _BUS_OK):
+        return False
+    return True
+
+
+def _open_text(path: Path) -> str:
+    raw = path.read_bytes()
+    if raw[:2] == b"\x1f\x8b":
+        raw = gzip.decompress(raw)
+    return raw.decode("utf-8-sig")
+
+
+def _read_json(path: Path):
+    try:
+        return json.loads(_open_text(path))
+    except (UnicodeDecodeError, json.JSONDecodeError) as exc:
+        raise ValueError(f"{path}: not valid JSON ({exc})") from None
+
+
+# ---- GeoJSON roads -------------------------------------------------------------------------------
+def _lines(geom: dict) -> list[np.ndarray]:
+    t = (geom or {}).get("type")
+    if t == "LineString":
+        return [np.asarray(geom["coordinates"], float)[:, :2]]
+    if t == "MultiLineString":
+        return [np.asarray(c, float)[:, :2] for c in geom["coordinates"]]
+    if t == "GeometryCollection":
+        return [ln for g in geom.get("geometries", []) for ln in _lines(g)]
+    return []
+
+
+def geojson_ways(obj: dict, where: str = "geojson") -> list[Way]:
+    """Road ways from a GeoJSON FeatureCollection of (Multi)LineStrings (see module doc)."""
+    ways: list[Way] = []
+    for i, f in enumerate(obj.get("features", [])):
+        p = f.get("properties") or {}
+        cls = str(p.get("highway") or p.get("link_type") or p.get("road_class") or "")
+        if cls == "centroid_connector":
+            continue
+        modes = p.get("modes")
+        if isinstance(modes, str) and modes and not set(modes) & set("cbt"):
+            continue  # AequilibraE: neither car, bus nor transit may use it
+        if "oneway" in p and p["oneway"] is not None:
+            ow = osm_oneway({"oneway": p["oneway"]})
+        elif "direction" in p and p["direction"] is not None:
+            try:
+                ow = int(p["direction"])
+            except (TypeError, ValueError):
+                raise ValueError(f"{where}: feature {i}: direction must be 0, 1 or -1, got {p['direction']!r}") from None
+            if ow not in (0, 1, -1):
+                raise ValueError(f"{where}: feature {i}: direction must be 0, 1 or -1, got {ow}")
+        else:
+            ow = 0
+        wid = str(p.get("osm_id") or p.get("link_id") or p.get("id") or f.get("id") or i)
+        for ln in _lines(f.get("geometry")):
+            if not np.all(np.isfinite(ln)):
+                raise ValueError(f"{where}: feature {i}: non-finite coordinates")
+            ways.append(Way(ln, ow, str(p.get("name") or ""), cls, wid))
+    return ways
+
+
+# ---- OSM -----------------------------------------------------------------------------------------
+def overpass_ways(obj: dict, where: str = "overpass") -> list[Way]:
+    """Ways from an Overpass JSON answer with ``out geom`` (ways carrying nodes + geometry + tags)."""
+    ways: list[Way] = []
+    nodes = {e["id"]: (e["lon"], e["lat"]) for e in obj.get("elements", []) if e.get("type") == "node" and "lon" in e}
+    for e in obj.get("elements", []):
+        if e.get("type") != "way":
+            continue
+        tags = e.get("tags") or {}
+        if not osm_drivable(tags):
+            continue
+        ids = e.get("nodes") or []
+        if "geometry" in e:
+            ll = [(g["lon"], g["lat"]) if g else (np.nan, np.nan) for g in e["geometry"]]
+        else:
+            ll = [nodes.get(n, (np.nan, np.nan)) for n in ids]
+        ll = np.asarray(ll, float).reshape(-1, 2)
+        if len(ids) != len(ll):
+            raise ValueError(f"{where}: way {e.get('id')}: {len(ids)} nodes but {len(ll)} geometry points")
+        ok = np.isfinite(ll).all(axis=1)
+        ids = [n for n, k in zip(ids, ok) if k]
+        ways.append(Way(ll[ok], osm_oneway(tags), tags.get("name", "") or tags.get("ref", ""), tags["highway"],
+                        f"osm:{e.get('id')}", ids))
+    return ways
+
+
+def pbf_ways(path: Path) -> list[Way]:
+    """Ways from an ``.osm.pbf`` (or .osm/.osm.bz2) file with osmium (node locations resolved)."""
+    import osmium
+
+    ways: list[Way] = []
+    try:
+        fp = osmium.FileProcessor(str(path), osmium.osm.NODE | osmium.osm.WAY).with_locations()
+        for o in fp:
+            if not o.is_way():
+                continue
+            tags = {t.k: t.v for t in o.tags}
+            if not osm_drivable(tags):
+                continue
+            ids, ll = [], []
+            for n in o.nodes:
+                if n.location.valid():
+                    ids.append(n.ref)
+                    ll.append((n.lon, n.lat))
+            if len(ll) >= 2:
+                ways.append(Way(np.asarray(ll, float), osm_oneway(tags), tags.get("name", "") or tags.get("ref", ""),
+                                tags["highway"], f"osm:{o.id}", ids))
+    except RuntimeError as exc:
+        raise ValueError(f"{path}: cannot read OSM file ({exc})") from None
+    return ways
+
+
+# ---- routes --------------------------------------------------------------------------------------
+def geojson_routes(obj: dict, stem: str, source: str) -> list[Route]:
+    """Route polylines from a GeoJSON file (LTA KML export: one LineString or a GeometryCollection
+    of pieces per file). Pieces are chained in file order into one polyline per feature."""
+    out = []
+    for i, f in enumerate(obj.get("features", [])):
+        lines = _lines(f.get("geometry"))
+        if not lines:
+            continue
+        ll = np.concatenate(lines)
+        keep = np.concatenate([[True], np.any(np.diff(ll, axis=0) != 0, axis=1)])
+        rid = stem if len(obj["features"]) == 1 else f"{stem}#{i}"
+        name = str((f.get("properties") or {}).get("name") or stem)
+        out.append(Route(rid, ll[keep], name, source))
+    return out
+
+
+def _read_csv(z: zipfile.ZipFile | Path, name: str, where: str) -> list[dict]:
+    try:
+        if isinstance(z, zipfile.ZipFile):
+            text = z.read(name).decode("utf-8-sig")
+        else:
+            text = (z / name).read_text("utf-8-sig")
+    except KeyError:
+        raise ValueError(f"{where}: GTFS feed has no {name}") from None
+    except FileNotFoundError:
+        raise ValueError(f"{where}: GTFS feed has no {name}") from None
+    return list(csv.DictReader(io.StringIO(text)))
+
+
+def gtfs_routes(path: Path) -> list[Route]:
+    """One :class:`Route` per GTFS shape (``shapes.txt``), named by the route using it (``routes.txt``
+    via ``trips.txt``), with the stops of its first trip in order (``stop_times.txt``, ``stops.txt``)."""
+    where = str(path)
+    z = zipfile.ZipFile(path) if path.is_file() else path
+    shapes = _read_csv(z, "shapes.txt", where)
+    trips = _read_csv(z, "trips.txt", where)
+    routes = {r["route_id"]: r for r in _read_csv(z, "routes.txt", where)}
+    try:
+        stops = {s["stop_id"]: s for s in _read_csv(z, "stops.txt", where)}
+        stop_times = _read_csv(z, "stop_times.txt", where)
+    except ValueError:
+        stops, stop_times = {}, []
+    pts: dict[str, list[tuple[float, float, float]]] = {}
+    for i, r in enumerate(shapes):
+        try:
+            pts.setdefault(r["shape_id"], []).append(
+                (float(r["shape_pt_sequence"]), float(r["shape_pt_lon"]), float(r["shape_pt_lat"])))
+        except (KeyError, ValueError):
+            raise ValueError(f"{where}: shapes.txt line {i + 2}: bad shape point {r}") from None
+    first_trip: dict[str, dict] = {}
+    for t in trips:
+        if t.get("shape_id"):
+            first_trip.setdefault(t["shape_id"], t)
+    wanted = {t["trip_id"]: sid for sid, t in first_trip.items()}
+    seq: dict[str, list[tuple[int, str]]] = {}
+    for st in stop_times:
+        sid = wanted.get(st.get("trip_id"))
+        if sid is not None:
+            seq.setdefault(sid, []).append((int(st["stop_sequence"]), st["stop_id"]))
+    out = []
+    for sid in sorted(pts):
+        arr = np.array(sorted(pts[sid]), float)
+        trip = first_trip.get(sid, {})
+        rt = routes.get(trip.get("route_id", ""), {})
+        name = " ".join(x for x in (rt.get("route_short_name", ""), rt.get("route_long_name", "")) if x)
+        st = []
+        for _, stop_id in sorted(seq.get(sid, [])):
+            s = stops.get(stop_id)
+            if s:
+                st.append({"stop_id": stop_id, "name": s.get("stop_name", ""), "lon": float(s["stop_lon"]),
+                           "lat": float(s["stop_lat"])})
+        out.append(Route(f"gtfs:{sid}", arr[:, 1:3], name or sid, where, st))
+    return out
+
+
+# ---- dispatch ------------------------------------------------------------------------------------
+def _kind(path: Path) -> str:
+    name = path.name.lower()
+    if name.endswith((".osm.pbf", ".pbf", ".osm", ".osm.bz2")):
+        return "pbf"
+    if path.is_dir() and (path / "shapes.txt").exists():
+        return "gtfs"
+    if name.endswith(".zip"):
+        return "gtfs"
+    return "json"
+
+
+def read_source(path: str | Path, as_route: bool = False) -> tuple[list[Way], list[Route]]:
+    """Ways and routes in one file (kind sniffed from name and content)."""
+    p = Path(path)
+    if not p.exists():
+        raise ValueError(f"{p}: no such file")
+    kind = _kind(p)
+    if kind == "pbf":
+        return pbf_ways(p), []
+    if kind == "gtfs":
+        try:
+            return [], gtfs_routes(p)
+        except zipfile.BadZipFile:
+            raise ValueError(f"{p}: not a zip file (expected a GTFS feed)") from None
+    obj = _read_json(p)
+    if not isinstance(obj, dict):
+        raise ValueError(f"{p}: expected a JSON object (GeoJSON FeatureCollection or Overpass answer)")
+    if "elements" in obj:
+        return overpass_ways(obj, str(p)), []
+    if obj.get("type") == "FeatureCollection":
+        stem = p.name.split(".")[0]
+        if as_route or _looks_like_route(obj):
+            return [], geojson_routes(obj, stem, str(p))
+        return geojson_ways(obj, str(p)), []
+    raise ValueError(f"{p}: neither a GeoJSON FeatureCollection nor an Overpass JSON answer")
+
+
+_ROAD_KEYS = ("highway", "link_type", "oneway", "direction", "road_class", "a_node")
+
+
+def _looks_like_route(obj: dict) -> bool:
+    """A FeatureCollection with no road property on any feature, or the LTA ``#busroute`` style."""
+    feats = obj.get("features", [])
+    props = [f.get("properties") or {} for f in feats]
+    if any(p.get("styleUrl") == "#busroute" for p in props):
+        return True
+    return bool(feats) and not any(k in p for p in props for k in _ROAD_KEYS) and len(feats) <= 4
+
+
+def load_network(paths: str | Path | Sequence[str | Path], routes: Iterable[str | Path] = (),
+                 epsg: int | None = None) -> Network:
+    """One :class:`Network` from road sources (GeoJSON, Overpass JSON, .osm.pbf) and route sources
+    (GTFS feed zip/dir, route GeoJSON). ``routes`` forces files to be read as routes.
+
+    Without any road source the routes themselves become the road graph (one-way along each
+    polyline), so a GTFS feed alone still gives segments to match against.
+    """
+    if isinstance(paths, (str, Path)):
+        paths = [paths]
+    ways: list[Way] = []
+    rts: list[Route] = []
+    srcs = []
+    for p in paths:
+        w, r = read_source(p)
+        ways += w
+        rts += r
+        srcs.append(str(p))
+    for p in routes:
+        _, r = read_source(p, as_route=True)
+        rts += r
+        srcs.append(str(p))
+    if not ways:
+        if not rts:
+            raise ValueError(f"{', '.join(srcs) or 'no sources'}: no road or route geometry found")
+        ways = [Way(r.lonlat, 1, r.name, "bus_route", r.route_id) for r in rts]
+    return build(ways, rts, epsg=epsg, sources=srcs)
