@@ -84,3 +84,18 @@ def test_records_take_the_same_path(tmp_path):
             recs.append(GpsFix("bus1", m.t_ns, run.lat[i], run.lon[i], speed_mps=run.speed[i], hdop=1.0))
     got, _ = _run_stage(tmp_path / "b.db", recs)
     assert [p[1] for p in got[0]] == [p[1] for p in ref[0]]
+
+
+def test_network_segments_reach_store_and_map(tmp_path):
+    """A real pipeline.network (Coquimbo fixture, see tests/fixtures/README.md) seeds the store."""
+    from pipeline.network import load_network
+    from pipeline.passes.mapping import feature_collection
+    from tests.conftest import FIXTURES
+    net = load_network(FIXTURES / "coquimbo" / "links_cut.geojson")
+    with SegmentStore(tmp_path / "s.db") as st:
+        PipelineStage(net, None, st, matcher_factory=lambda _n: AlongTrackMatcher())
+        segs = st.segments()
+        assert len(segs) == len(list(net.segments())) > 100
+        assert all(s.geometry["type"] == "LineString" and len(s.geometry["coordinates"]) >= 2 for s in segs)
+        fc = feature_collection(st)
+        assert len(fc["features"]) == len(segs) and all(f["properties"]["map_class"] == "unmeasured" for f in fc["features"])

@@ -127,7 +127,10 @@ def _load_network(path: str | None) -> Any:
     except ImportError:
         raise UserError("--network needs pipeline.network (not installed in this build); omit it for along-track 100 m") from None
     try:
-        return Network.load(path) if str(path).endswith((".net", ".json.gz", ".pkl")) else load_network(path)
+        try:
+            return Network.load(path)  # the NET file of `busride network build`
+        except ValueError:
+            return load_network(path)  # or a road source (GeoJSON, Overpass JSON, .osm.pbf, GTFS)
     except Exception as exc:
         raise UserError(f"{path}: cannot load network ({exc})") from None
 

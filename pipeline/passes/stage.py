@@ -24,22 +24,33 @@ from storage.segments import AggregateRecord, SegmentRecord, SegmentStoreProtoco
 log = logging.getLogger(__name__)
 
 
-def segments_from_network(network: Any) -> list[SegmentRecord]:
-    """Adapter onto pipeline.network segments (attribute names per docs/contracts.md)."""
+def _segment_objects(network: Any) -> list[Any]:
+    """The segments of a pipeline.network Network (``.segments()`` → Segmentation), a Segmentation,
+    or any iterable/mapping of segment objects."""
     segs = getattr(network, "segments", None)
-    segs = segs() if callable(segs) else segs
+    if segs is not None:
+        segs = segs() if callable(segs) else segs
+    elif hasattr(network, "__iter__"):
+        segs = network
     if isinstance(segs, Mapping):
         segs = segs.values()
+    return list(segs or [])
+
+
+def segments_from_network(network: Any) -> list[SegmentRecord]:
+    """Adapter onto pipeline.network segments (``Segment``: segment_id, road_name, road_class,
+    direction, chainage_from_m/to_m, length_m, lonlat (n, 2) WGS84)."""
     out = []
-    for s in segs or []:
-        geom = getattr(s, "geometry_wgs84", None) or getattr(s, "wgs84", None) or getattr(s, "geometry", None)
+    for s in _segment_objects(network):
+        geom = getattr(s, "lonlat", None)
+        if geom is None:
+            geom = getattr(s, "geometry_wgs84", None) or getattr(s, "geometry", None)
         if geom is not None and not isinstance(geom, dict):
             coords = np.asarray(getattr(geom, "coords", geom), float)  # (n, 2) lon, lat
-            geom = {"type": "LineString", "coordinates": [[float(x), float(y)] for x, y in coords[:, :2]]}
+            geom = {"type": "LineString", "coordinates": [[round(float(x), 7), round(float(y), 7)] for x, y in coords[:, :2]]}
         out.append(SegmentRecord(
             segment_id=str(s.segment_id), road_name=str(getattr(s, "road_name", "") or ""),
-            road_class=str(getattr(s, "road_class", getattr(s, "class_", "")) or ""),
-            direction=str(getattr(s, "direction", "") or ""),
+            road_class=str(getattr(s, "road_class", "") or ""), direction=str(getattr(s, "direction", "") or ""),
             chainage_from_m=float(getattr(s, "chainage_from_m", 0.0)), chainage_to_m=float(getattr(s, "chainage_to_m", 0.0)),
             length_m=float(getattr(s, "length_m", 0.0)), geometry=geom,
         ))
