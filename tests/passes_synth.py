@@ -57,5 +57,5 @@ def feed_blocks(w, bus: str, run: Run, block_s: float = 1.0, order=None, seq: bo
     idx = range(len(blocks)) if order is None else order
     for k in idx:
         t0, x, s = blocks[k]
-        w.add_accel(bus, t0, run.fs, x, seq=s if seq else None)
+        w.add_accel(bus, t0, run.fs, x, seq=s + 1 if seq else None)  # wire seqs start at 1
     return blocks

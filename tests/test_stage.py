@@ -99,3 +99,16 @@ def test_network_segments_reach_store_and_map(tmp_path):
         assert all(s.geometry["type"] == "LineString" and len(s.geometry["coordinates"]) >= 2 for s in segs)
         fc = feature_collection(st)
         assert len(fc["features"]) == len(segs) and all(f["properties"]["map_class"] == "unmeasured" for f in fc["features"])
+
+
+def test_batched_messages_equal_one_by_one(tmp_path):
+    runs = [make_run(duration_s=60, fs=100, seed=s, t0=1_700_000_000.0) for s in (4, 5, 6)]
+    msgs = sorted(sum((_messages(r, f"bus{i}") for i, r in enumerate(runs)), []), key=lambda m: m.t_ns)
+    ref, _ = _run_stage(tmp_path / "a.db", msgs)
+    with SegmentStore(tmp_path / "b.db") as st:
+        stage = PipelineStage(None, None, st, matcher_factory=lambda _n: AlongTrackMatcher())
+        for i in range(0, len(msgs), 20):  # batches as ingest might deliver them
+            stage.on_messages(msgs[i:i + 20])
+        stage.flush()
+        got = _store_contents(st)
+    assert got == ref and len(ref[0]) >= 15

@@ -87,7 +87,7 @@ def test_missing_block_resets_filter_and_flags_gap_and_settling():
     # the pass after the gap uses only settled samples: compare to a fresh filter from 36 s
     y = wk_weight(run.accel[3600:], run.fs)
     t = run.t_accel[3600:]
-    settle = w._bus("b").filt.settle_s
+    from pipeline.passes._science import SETTLE_S as settle
     m = (t >= t[0] + settle) & (t >= run.t_accel[0] + 40) & (t < run.t_accel[0] + 50)
     assert passes["s03"].bri_m_s2 == pytest.approx(math.sqrt(np.mean(y[m] ** 2)), rel=1e-9)
 
@@ -141,3 +141,29 @@ def test_unsupported_rate_is_counted_as_gap_not_crash():
     w.add_accel("b", 1.0, 100.0, np.zeros(100))
     w.flush()
     assert w.stats["blocks"] == 2 and w.retained_chunks("b") == 1
+
+
+def test_many_bus_batch_path_equals_per_bus_path():
+    runs = [make_run(duration_s=60, fs=100, seed=s) for s in range(5)]
+    t0 = runs[0].t_accel[0]
+
+    def crossings(w):
+        for b, run in enumerate(runs):
+            w.add_gps(f"b{b}", run.t_gps, run.speed, 1.0)
+        return w.add_crossings([c for b in range(5) for c in _crossings(f"b{b}", t0, 4)])
+
+    ref = Windowing()
+    for b, run in enumerate(runs):
+        feed_blocks(ref, f"b{b}", run, order=[k for k in range(60) if not (b == 2 and k == 20)])
+    ref_p = crossings(ref) + ref.flush()
+
+    w = Windowing()
+    for k in range(60):
+        ids = [f"b{b}" for b in range(5) if not (b == 2 and k == 20)]  # bus 2 loses a block: slow path
+        rows = np.stack([runs[int(i[1])].accel[k * 100:(k + 1) * 100] for i in ids])
+        w.add_accel_many(ids, np.full(len(ids), t0 + k), 100.0, rows, seqs=[k + 1] * len(ids))
+    got = crossings(w) + w.flush()
+    key = lambda p: (p.bus_id, p.segment_id)  # noqa: E731
+    assert [(key(p), p.bri_m_s2, p.vdv, p.flags) for p in sorted(got, key=key)] == \
+           [(key(p), p.bri_m_s2, p.vdv, p.flags) for p in sorted(ref_p, key=key)]
+    assert w.stats["resets"] == 6  # five starts + bus 2's gap

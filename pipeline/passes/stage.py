@@ -125,6 +125,39 @@ class PipelineStage:
         for r in records:
             self.on_message(r)
 
+    def on_messages(self, batch: Iterable[Any]) -> None:
+        """A batch of decoded messages (e.g. everything ingest received in the last 100 ms): the
+        accel blocks of many buses with the same rate and length are W_k-filtered in one call;
+        GPS fixes go to the matcher afterwards in event-time order. Same result as one by one."""
+        groups: dict[tuple[float, int], list[Any]] = {}
+        rest = []
+        for m in batch:
+            blk = getattr(m, "message", None)
+            if getattr(m, "stream", "") == "accel" and blk is not None and hasattr(blk, "rate_hz"):
+                groups.setdefault((float(blk.rate_hz), len(blk.samples)), []).append(m)
+            else:
+                rest.append(m)
+        for (rate, n), msgs in sorted(groups.items()):
+            msgs.sort(key=lambda m: (m.t_ns, m.bus))
+            while msgs:  # one block per bus per call (a bus's blocks must go in order)
+                seen, now, later = set(), [], []
+                for m in msgs:
+                    (later if m.bus in seen else now).append(m)
+                    seen.add(m.bus)
+                self.stats["messages"] += len(now)
+                if any(getattr(m.message, "gravity_included", False) for m in now):
+                    for m in now:
+                        self.stats["messages"] -= 1
+                        self.on_message(m)
+                else:
+                    self.windowing.add_accel_many([m.bus for m in now], np.array([m.message.t0_ns / 1e9 for m in now]), rate,
+                                                  np.stack([np.asarray(m.message.samples, np.float32) for m in now]),
+                                                  seqs=[m.seq for m in now])
+                msgs = later
+        self._commit(self.windowing.poll())
+        for m in sorted(rest, key=lambda m: getattr(m, "t_ns", 0)):
+            self.on_message(m)
+
     def _gps(self, bus: str, t: float, lat: float, lon: float, speed: float, hdop: float) -> None:
         self.windowing.add_gps(bus, t, speed, hdop, lat, lon)
         crossings = self.matcher.push([bus], np.array([t]), np.array([lat]), np.array([lon]),

@@ -4,7 +4,8 @@ State machine of one bus (event time throughout; arrival order does not matter):
 
     blocks ──► reorder buffer (keyed by t0_ns: an identical re-send lands on the same key)
                  │ release in t0 order when the block is *contiguous* with what was processed
-                 │ (next seq, or t0 == processed_until), or when the bus's watermark
+                 │ (next seq, or t0 == processed_until; seq 1 = a stream's very first block),
+                 │ or when the bus's watermark
                  │ (latest event time seen − lateness_s) has passed it, or on flush()/on_gap()
                  ▼
            W_k filter (state carried across blocks; RESET when the released block does not
@@ -33,7 +34,9 @@ from typing import Any, Iterable, Mapping
 
 import numpy as np
 
-from pipeline.passes._science import PAPER_TABLE8, WkFilter, lta_class, ride_quality_class
+from scipy import signal
+
+from pipeline.passes._science import MIN_FS_HZ, PAPER_TABLE8, SETTLE_S, dc_len, lta_class, ride_quality_class, sos_and_zi
 from pipeline.passes.pass_ import FlagRules, Pass, order_flags
 
 log = logging.getLogger(__name__)
@@ -87,11 +90,12 @@ class _BusState:
     processed_until_s: float | None = None
     last_seq: int | None = None
     rate_hz: float | None = None
-    filt: Any = None
+    zi: np.ndarray | None = None  # W_k section state of this bus, (n_sections, 2)
     reset_next: bool = True
     settle_until_s: float = -math.inf
     chunks: list[_Chunk] = field(default_factory=list)
     chunk_t0: list[float] = field(default_factory=list)
+    chunk_end: list[float] = field(default_factory=list)
     totals: np.ndarray = field(default_factory=lambda: np.zeros(4))
     gps_t: list[np.ndarray] = field(default_factory=list)
     gps_v: list[np.ndarray] = field(default_factory=list)
@@ -201,7 +205,8 @@ class Windowing:
     def poll(self) -> list[Pass]:
         out: list[Pass] = []
         for st in self._buses.values():
-            out.extend(self._emit(st, final=False))
+            if st.crossings:
+                out.extend(self._emit(st, final=False))
         return out
 
     def flush(self, bus: str | None = None) -> list[Pass]:
@@ -229,10 +234,10 @@ class Windowing:
     def _release(self, st: _BusState, final: bool) -> None:
         for key in sorted(st.buffer):
             b = st.buffer[key]
-            contiguous = st.processed_until_s is not None and (
+            contiguous = (st.processed_until_s is None and b.seq == 1) or (st.processed_until_s is not None and (
                 (b.seq is not None and st.last_seq is not None and b.seq == st.last_seq + 1)
                 or abs(b.t0_s - st.processed_until_s) <= 0.5 / b.rate_hz
-            )
+            ))
             if not (final or contiguous or b.t0_s <= st.watermark_s - self.lateness_s):
                 break
             del st.buffer[key]
@@ -245,13 +250,12 @@ class Windowing:
             self.stats["late_dropped"] += 1  # overlaps what was processed (clock step back)
             log.warning("bus %s: accel block t0=%.3f s overlaps processed data: not used", st.bus_id, b.t0_s)
             return
-        if st.filt is None or st.rate_hz != b.rate_hz:
-            try:
-                st.filt = WkFilter(b.rate_hz, 1)
-            except ValueError as exc:  # e.g. a rate the W_k design does not support: a gap, not a crash
+        if st.rate_hz != b.rate_hz:
+            if not (b.rate_hz >= MIN_FS_HZ):  # the W_k design needs fs ≥ 100 Hz: a gap, not a crash
                 self.stats["rejected"] += 1
-                log.error("bus %s: accel block t0=%.3f s not used: %s", st.bus_id, b.t0_s, exc)
-                st.filt, st.rate_hz, st.reset_next = None, None, True
+                log.error("bus %s: accel block t0=%.3f s not used: rate %g Hz below the %g Hz W_k needs",
+                          st.bus_id, b.t0_s, b.rate_hz, MIN_FS_HZ)
+                st.zi, st.reset_next = None, True
                 st.processed_until_s = b.t_end_s
                 return
             st.rate_hz = b.rate_hz
@@ -273,29 +277,88 @@ class Windowing:
             self._process_run(st, b.t0_s + i0 * dt, dt, x[i0:i1])
         st.processed_until_s = b.t_end_s
         st.last_seq = b.seq if b.seq is not None else st.last_seq
+        self._maybe_trim(st)
 
     def _process_run(self, st: _BusState, t0: float, dt: float, x: np.ndarray) -> None:
+        sos, zi_unit = sos_and_zi(st.rate_hz)
         if st.reset_next:
-            st.filt.reset()
-            st.settle_until_s = t0 + float(getattr(st.filt, "settle_s", 5.0))
+            st.zi = zi_unit * float(x[: dc_len(st.rate_hz, x.size)].mean())
+            st.settle_until_s = t0 + SETTLE_S
             st.reset_next = False
             self.stats["resets"] += 1
-        y = np.asarray(st.filt.process(x), float)
-        t = t0 + dt * np.arange(x.size)
-        settling = t < st.settle_until_s
+        y, st.zi = signal.sosfilt(sos, x, zi=st.zi)
+        self._append(st, t0, dt, y[None, :], np.array([st.settle_until_s]))
+
+    def _append(self, st_or_list: Any, t0: Any, dt: float, y: np.ndarray, settle_until: np.ndarray) -> None:
+        """Prefix sums of weighted blocks y (k buses × n) → one chunk per bus (vectorised over buses)."""
+        sts = st_or_list if isinstance(st_or_list, list) else [st_or_list]
+        t0 = np.atleast_1d(np.asarray(t0, float))
+        n = y.shape[1]
+        t = t0[:, None] + dt * np.arange(n)[None, :]
+        settling = t < settle_until[:, None]
         valid = ~settling
-        y2 = y * y * dt
-        parts = [np.where(valid, y2, 0.0), np.where(valid, y2 * y * y, 0.0), valid * dt, settling * dt]
+        y2 = y * y
+        parts = (np.where(valid, y2 * dt, 0.0), np.where(valid, y2 * y2 * dt, 0.0), valid * dt, settling * dt)
+        base = np.stack([st.totals for st in sts])  # (k, 4)
         arrays = []
         for i, p in enumerate(parts):
-            a = np.empty(x.size + 1)
-            a[0] = st.totals[i]
-            np.cumsum(p, out=a[1:])
-            a[1:] += st.totals[i]
+            a = np.empty((len(sts), n + 1))
+            a[:, 0] = 0.0
+            np.cumsum(p, axis=1, out=a[:, 1:])
+            a += base[:, i:i + 1]
             arrays.append(a)
-        st.totals = np.array([a[-1] for a in arrays])
-        st.chunks.append(_Chunk(t0, dt, *arrays))
-        st.chunk_t0.append(t0)
+        for j, st in enumerate(sts):
+            st.totals = np.array([arrays[0][j, -1], arrays[1][j, -1], arrays[2][j, -1], arrays[3][j, -1]])
+            st.chunks.append(_Chunk(float(t0[j]), dt, arrays[0][j], arrays[1][j], arrays[2][j], arrays[3][j]))
+            st.chunk_t0.append(float(t0[j]))
+            st.chunk_end.append(float(t0[j]) + n * dt)
+
+    def add_accel_many(self, bus_ids: list[str], t0_s: Any, rate_hz: float, samples: np.ndarray, seqs: Any = None) -> None:
+        """Blocks of many buses at one rate and length, filtered in ONE sosfilt call.
+
+        Buses whose block follows on from what was processed (the live steady state) take the
+        vectorised path; any other block (first of a bus, gap, out of order, NaN) goes through the
+        per-bus buffer exactly as `add_accel` — same result, just slower."""
+        x = np.asarray(samples, float)
+        t0 = np.asarray(t0_s, float)
+        seq = [None] * len(bus_ids) if seqs is None else list(seqs)
+        dt = 1.0 / rate_hz
+        fast, slow = [], []
+        for j, bus in enumerate(bus_ids):
+            st = self._bus(bus)
+            ok = (not st.buffer and st.processed_until_s is not None and st.rate_hz == rate_hz and not st.reset_next
+                  and st.zi is not None and abs(t0[j] - st.processed_until_s) <= 0.5 * dt
+                  and (seq[j] is None or st.last_seq is None or seq[j] == st.last_seq + 1))
+            (fast if ok else slow).append(j)
+        if fast:
+            rows = np.asarray(fast)
+            xb = x[rows]
+            finite = np.isfinite(xb).all(axis=1)
+            if not finite.all():
+                slow += [int(r) for r in rows[~finite]]
+                rows, xb = rows[finite], xb[finite]
+        if fast and rows.size:
+            sts = [self._bus(bus_ids[j]) for j in rows]
+            sos, _ = sos_and_zi(rate_hz)
+            zi = np.stack([st.zi for st in sts], axis=1)  # (n_sections, k, 2)
+            y, zi = signal.sosfilt(sos, xb, axis=1, zi=zi)
+            for k, st in enumerate(sts):
+                st.zi = zi[:, k, :]
+            self._append(sts, t0[rows], dt, y, np.array([st.settle_until_s for st in sts]))
+            for k, j in enumerate(rows):
+                st = sts[k]
+                st.processed_until_s = float(t0[j] + x.shape[1] * dt)
+                st.last_seq = seq[j] if seq[j] is not None else st.last_seq
+                st.watermark_s = max(st.watermark_s, st.processed_until_s)
+                self._maybe_trim(st)
+            self.stats["blocks"] += int(rows.size)
+        for j in sorted(slow):
+            self.add_accel(bus_ids[j], float(t0[j]), rate_hz, x[j], seq=seq[j])
+
+    def _maybe_trim(self, st: _BusState) -> None:
+        """Trim now and then (every 32 blocks), not on every block: trimming walks the chunk list."""
+        if len(st.chunks) % 32 == 0:
+            self._trim(st)
 
     def _trim(self, st: _BusState) -> None:
         if st.processed_until_s is None:
@@ -303,10 +366,11 @@ class Windowing:
         horizon = st.processed_until_s - self.retain_s
         if st.crossings:
             horizon = min(horizon, min(c.t_enter_s for c in st.crossings))
-        k = bisect.bisect_right([c.t_end for c in st.chunks], horizon)
+        k = bisect.bisect_right(st.chunk_end, horizon)
         if k > 0:
             del st.chunks[:k]
             del st.chunk_t0[:k]
+            del st.chunk_end[:k]
         if st.gps_t:
             self._gps(st)  # consolidates
             t = st.gps_t[0]
