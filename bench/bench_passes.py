@@ -76,7 +76,7 @@ def bench_throughput(buses: int, seconds: int, rate: float) -> None:
     print(f"[1] windowing+aggregation: {buses} buses × {seconds} s at {rate:g} Hz = {samples / 1e6:.1f} M samples, "
           f"{npass} passes, {len(props)} segments")
     print(f"    {npass / el:,.0f} passes/s, {samples / el / 1e6:.2f} M samples/s "
-          f"({samples / el / (seconds * buses):,.0f}× real time per bus-second)")
+          f"(one core keeps up with {buses * seconds / el:,.0f} buses in real time)")
     print(f"    baseline 1, bare W_k per bus per block: {samples / base / 1e6:.2f} M samples/s → windowing is {base / el:.2f}× as fast")
     print(f"    baseline 2, bare W_k of all buses in one call: {samples / floor / 1e6:.2f} M samples/s → windowing costs {el / floor:.2f}× that floor")
 
