@@ -87,7 +87,7 @@ def test_survey_errors(tmp_path, cli, capsys):
     from busride.cli import main
     acc, gps = _write_run(tmp_path, duration=12.0)
     r = cli("survey", "--accel", str(tmp_path / "nope.csv"), "--gps", str(gps))  # one real process
-    assert r.returncode == 2 and "nope.csv: no such file" in r.stderr and "Traceback" not in r.stderr
+    assert r.returncode == 2 and "nope.csv does not exist" in r.stderr and "Traceback" not in r.stderr
     bad = tmp_path / "bad.csv"
     bad.write_text("t,az\n0.0,9.8\n0.01,banana\n")
     far = tmp_path / "far.csv"
@@ -97,12 +97,13 @@ def test_survey_errors(tmp_path, cli, capsys):
     gpx = tmp_path / "broken.gpx"
     gpx.write_text("<gpx><trk><trkseg><trkpt lat='1' lon='2'></trkpt></trkseg></trk></gpx>")
     cases = [
-        (["--accel", str(bad), "--gps", str(gps)], ["bad.csv line 3", "banana"]),
+        (["--accel", str(bad), "--gps", str(gps)], ["bad.csv", "banana"]),
         (["--accel", str(acc), "--gps", str(far)], ["do not overlap"]),
-        (["--accel", str(acc), "--gps", str(gps), "--vertical-axis", "q"], ["--vertical-axis"]),
+        (["--accel", str(acc), "--gps", str(gps), "--vertical-axis", "q"], ["accel.csv", "q"]),
+        (["--accel", str(acc), "--gps", str(gps), "--interval-m", "0"], ["--interval-m"]),
         (["--accel", str(acc), "--gps", str(gps), "--calibration", str(bad)], ["calibration"]),
-        (["--accel", str(notime), "--gps", str(gps)], ["no time column"]),
-        (["--accel", str(acc), "--gps", str(gpx)], ["broken.gpx", "no <time>"]),
+        (["--accel", str(notime), "--gps", str(gps)], ["notime.csv"]),
+        (["--accel", str(acc), "--gps", str(gpx)], ["broken.gpx"]),
         (["--accel", str(acc), "--gps", str(gps), "--network", str(tmp_path / "none.net")], ["none.net: no such network file"]),
     ]
     for args, needles in cases:

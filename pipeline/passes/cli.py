@@ -44,10 +44,12 @@ def register(sub: Any) -> None:
     sv = sub.add_parser("survey", help="BRI/IRI per 100 m of one recorded run, offline",
                         description="Run the pipeline stages on one recording without Zenoh: one row per pass "
                                     "(100 m along the track, or the network's segments with --network).")
-    sv.add_argument("--accel", required=True, help="accelerometer CSV (time in s or ISO 8601; 1 or 3 axes; gravity may be included)")
+    sv.add_argument("--accel", required=True, help="accelerometer CSV (time in s or ISO 8601; 1 or 3 axes in m/s²; gravity may "
+                    "be included; irregular sampling is resampled): the edge's recorded-file format")
     sv.add_argument("--gps", required=True, help="GPS CSV (time, lat, lon[, speed, hdop]) or GPX")
     sv.add_argument("--network", default=None, help="road network file (NET of `busride network build`); default: along-track 100 m")
-    sv.add_argument("--vertical-axis", default="z", help="which accel column is vertical (x, y or z; default z)")
+    sv.add_argument("--vertical-axis", default="z", help="which accel column is vertical: an axis letter (x, y, z) "
+                    "or an exact column name (default z; a 1-axis file needs none)")
     sv.add_argument("--bus-type", default="default", help="bus type whose calibration table to use (default 'default')")
     sv.add_argument("--calibration", default=None, help="calibration table JSON (default: the paper's Table 8)")
     sv.add_argument("--format", choices=("csv", "json", "text"), default="text", help="output format (default text)")
@@ -137,22 +139,27 @@ def _load_network(path: str | None) -> Any:
 
 def _survey(a: argparse.Namespace) -> int:
     from busride.output import to_csv, to_json, to_text_table
+    from edge.sources.files import FileSource
     from pipeline.passes.survey import SURVEY_COLUMNS, run_survey
-    from pipeline.passes.survey_io import read_accel_csv, read_gps
-    if a.vertical_axis.lower() not in ("x", "y", "z"):
-        raise UserError(f"--vertical-axis must be x, y or z, got {a.vertical_axis!r}")
     if not a.interval_m > 0:
         raise UserError(f"--interval-m must be positive, got {a.interval_m}")
-    accel = read_accel_csv(a.accel, a.vertical_axis)
-    gps = read_gps(a.gps)
-    if gps.t_s[-1] < accel.t0_s or gps.t_s[0] > accel.t0_s + accel.samples.size / accel.rate_hz:
-        raise UserError(f"{a.gps}: GPS times ({gps.t_s[0]:.1f}–{gps.t_s[-1]:.1f} s) do not overlap the accel file's")
+    src = FileSource("survey", a.accel, a.gps, vertical_axis=a.vertical_axis)
+    acc = src.accel
+    t_a0, t_a1 = acc.runs[0][0], acc.runs[-1][0] + acc.runs[-1][1].size / acc.rate_hz
+    tg = src.gps["t_s"].to_numpy()
+    if tg.size < 2:
+        raise UserError(f"{a.gps}: needs at least 2 GPS fixes, found {tg.size}")
+    if tg[-1] < t_a0 or tg[0] > t_a1:
+        raise UserError(f"{a.gps}: GPS times ({tg[0]:.1f}–{tg[-1]:.1f} s) do not overlap the accel file's "
+                        f"({t_a0:.1f}–{t_a1:.1f} s): both files must use the same clock")
+    if acc.rate_hz < 100:
+        raise UserError(f"{a.accel}: sampled at {acc.rate_hz:g} Hz; W_k up to 80 Hz needs at least 100 Hz")
     cal = _load_calibration(a.calibration)
     net = _load_network(a.network)
     from tqdm import tqdm
-    n_events = int(accel.samples.size / accel.rate_hz) + 1 + gps.t_s.size
-    with tqdm(total=n_events, unit="ev", file=sys.stderr, disable=not sys.stderr.isatty(), desc="survey") as bar:
-        result = run_survey(accel, gps, net, a.bus_type, cal, interval_m=a.interval_m, progress=bar)
+    n_events = sum(int(y.size / acc.rate_hz) + 1 for _, y in acc.runs) + tg.size
+    with tqdm(total=n_events, unit="rec", file=sys.stderr, disable=not sys.stderr.isatty(), desc="survey") as bar:
+        result = run_survey(iter(src), net, a.bus_type, cal, interval_m=a.interval_m, progress=bar)
     if a.format == "json":
         sys.stdout.write(to_json(result) + "\n")
     elif a.format == "csv":
