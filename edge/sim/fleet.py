@@ -1,0 +1,358 @@
+"""Many simulated buses in one process: seat acceleration and GPS records in event-time order.
+
+:class:`FleetSim` plans every bus up front (itinerary, speed profile, clock, GPS track, segment
+passes — all cheap, deterministic per seed) and then generates acceleration block by block for
+all buses at once: positions from the speed profiles, road input from the hidden surface, one
+vectorised quarter-bus bank (state carried across blocks), sensor noise, and the ground-truth
+W_k accumulation. Records come out ordered by the true time at which each becomes available (the
+end of an acceleration chunk, the time of a fix); each bus's records are in its clock order.
+
+``time_scale``: 0 = as fast as possible; 1 = real time; X = X times real time. Only pacing depends
+on it: the records themselves are identical for a given seed whatever the pacing.
+"""
+
+from __future__ import annotations
+
+import datetime as _dt
+import threading
+import time
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+from typing import Iterator
+
+import numpy as np
+
+from edge.sim.bus import QuarterBusBank
+from edge.sim.gps import BusClock, GpsParams, GpsTrack, simulate_track
+from edge.sim.network import SimNetwork, grid
+from edge.sim.rng import rng_for
+from edge.sim.roads import RoadParams, RoadSurface
+from edge.sim.routes import Itinerary, Route, build_itinerary, grid_loops, validate
+from edge.sim.speed import SpeedParams, SpeedProfile, build_profile
+from edge.sim import truth as _truth
+from edge.sources.base import AccelChunk, GpsFix, Record
+from pipeline.science.quarter_bus import QuarterBusParams
+from pipeline.science.smoothing import box_average_at
+
+G0 = 9.80665
+DEFAULT_EPOCH_NS = int(_dt.datetime(2026, 1, 5, 8, 0, tzinfo=_dt.timezone.utc).timestamp()) * 10**9
+
+
+@dataclass(frozen=True)
+class SimParams:
+    """Everything that defines a run besides the network and routes (all written to params.json)."""
+
+    n_buses: int = 4
+    duration_s: float = 600.0
+    seed: int = 0
+    rate_hz: float = 750.0
+    chunk_s: float = 1.0               # acceleration per record
+    block_s: float = 10.0              # generated per vectorised step (memory vs overhead)
+    min_internal_hz: float = 400.0     # below this the model runs at a multiple of rate_hz
+    noise_mps2: float = 0.02           # white sensor noise σ
+    gravity: bool = False              # add +g to the samples (gravity_included=True)
+    fleet: str = "sim"
+    bus_prefix: str = "bus"
+    epoch_ns: int = DEFAULT_EPOCH_NS   # true time 0 (UTC ns); fixed so runs are reproducible
+    clock_offset_s: tuple[float, float] = (-0.5, 0.5)
+    clock_drift_ppm: tuple[float, float] = (-30.0, 30.0)
+    warmup_s: float = 10.0             # passes entered before this are flagged 'warmup'
+    speed: SpeedParams = field(default_factory=SpeedParams)
+    road: RoadParams = field(default_factory=RoadParams)
+    gps: GpsParams = field(default_factory=GpsParams)
+    quarter_bus: QuarterBusParams = field(default_factory=QuarterBusParams.paper)
+
+    def check(self) -> None:
+        if not (self.n_buses >= 1):
+            raise ValueError(f"--buses must be at least 1, got {self.n_buses}")
+        if not (self.duration_s > 0 and np.isfinite(self.duration_s)):
+            raise ValueError(f"--duration must be positive seconds, got {self.duration_s}")
+        if not (self.rate_hz >= 50 and self.rate_hz <= 5000 and float(self.rate_hz).is_integer()):
+            raise ValueError(f"--rate must be a whole number of Hz in 50–5000, got {self.rate_hz}")
+        n = self.chunk_s * self.rate_hz
+        if not (self.chunk_s > 0 and abs(n - round(n)) < 1e-9):
+            raise ValueError(f"chunk of {self.chunk_s} s is not a whole number of samples at {self.rate_hz:g} Hz")
+        if self.block_s < self.chunk_s or abs(self.block_s / self.chunk_s - round(self.block_s / self.chunk_s)) > 1e-9:
+            raise ValueError(f"block {self.block_s} s must be a whole number of {self.chunk_s} s chunks")
+        if self.noise_mps2 < 0:
+            raise ValueError(f"noise must be ≥ 0, got {self.noise_mps2}")
+
+    def to_dict(self) -> dict:
+        return asdict(self)
+
+
+@dataclass
+class BusPlan:
+    index: int
+    bus_id: str
+    route: Route
+    start_s: float
+    itinerary: Itinerary
+    profile: SpeedProfile
+    clock: BusClock
+    gps: GpsTrack
+    passes: _truth.PassPlan
+
+
+class FleetSim:
+    """A deterministic simulated fleet.
+
+    >>> sim = FleetSim(n_buses=2, duration_s=60, seed=1)
+    >>> for rec in sim.records(): ...          # AccelChunk / GpsFix
+    >>> sim.write_truth("truth/")
+    """
+
+    def __init__(self, network: SimNetwork | None = None, routes: list[Route] | None = None, n_buses: int = 4,
+                 duration_s: float = 600.0, seed: int = 0, rate_hz: float = 750.0, *, params: SimParams | None = None,
+                 time_scale: float = 0.0, **overrides) -> None:
+        if params is None:
+            params = SimParams(n_buses=n_buses, duration_s=duration_s, seed=seed, rate_hz=rate_hz, **overrides)
+        params.check()
+        if time_scale < 0 or not np.isfinite(time_scale):
+            raise ValueError(f"--time-scale must be ≥ 0 (0 = as fast as possible), got {time_scale}")
+        self.params = params
+        self.time_scale = float(time_scale)
+        self.network = network if network is not None else grid()
+        self.routes = routes if routes else grid_loops(self.network, max(1, min(params.n_buses, 6)), params.seed)
+        for r in self.routes:
+            validate(r, self.network)
+        self.surface = RoadSurface(params.seed, params.road)
+        self._stop = threading.Event()
+        self._done = False
+        self.fs_out = float(params.rate_hz)
+        self.oversample = int(np.ceil(params.min_internal_hz / self.fs_out)) if self.fs_out < params.min_internal_hz else 1
+        self.buses = [self._plan(i) for i in range(params.n_buses)]
+        self._acc = _truth.BriAccumulator([b.passes for b in self.buses],
+                                          np.array([self.fs_out * (1.0 + b.clock.drift) for b in self.buses]))
+
+    # ---- planning ------------------------------------------------------------------------------
+    def _plan(self, i: int) -> BusPlan:
+        p = self.params
+        route = self.routes[i % len(self.routes)]
+        on_route = [j for j in range(p.n_buses) if j % len(self.routes) == i % len(self.routes)]
+        g = rng_for(p.seed, "bus", i)
+        rank = on_route.index(i)
+        start_s = (rank / len(on_route) + g.uniform(0.0, 0.5 / len(on_route))) * route.length_m
+        need = p.duration_s * p.speed.cruise_max_kmh / 3.6 + 500.0
+        it = build_itinerary(route, self.network, p.seed, start_s, need)
+        prof = build_profile(it.course, p.speed, p.seed, i, p.duration_s)
+        clock = BusClock(float(g.uniform(*p.clock_offset_s)), float(g.uniform(*p.clock_drift_ppm)) * 1e-6)
+        n_fix = int(np.floor(p.duration_s * p.gps.rate_hz))
+        t_fix = np.arange(n_fix) / p.gps.rate_hz
+        s, v = prof.at(t_fix)
+        x, y, h = it.position(s, self.network)
+        track = simulate_track(rng_for(p.seed, "gps", i), p.gps, t_fix, x, y, v, h)
+        return BusPlan(i, f"{p.bus_prefix}{i:03d}", route, float(start_s), it, prof, clock, track, self._pass_plan(it, prof))
+
+    def _pass_plan(self, it: Itinerary, prof: SpeedProfile) -> _truth.PassPlan:
+        seg_ids, sec_ids, s_in, s_out, full = [], [], [], [], []
+        for k, pc in enumerate(it.pieces):
+            sec = self.network.sections[pc.section_id]
+            for g in sec.segments:
+                a, b = max(g.chainage_from_m, pc.c0), min(g.chainage_to_m, pc.c1)
+                if b - a < 1e-6:
+                    continue
+                seg_ids.append(g.segment_id)
+                sec_ids.append(sec.section_id)
+                s_in.append(it.piece_start_s[k] + a - pc.c0)
+                s_out.append(it.piece_start_s[k] + b - pc.c0)
+                full.append(a <= g.chainage_from_m + 1e-6 and b >= g.chainage_to_m - 1e-6)
+        t_in, t_out = _time_at(prof, np.array(s_in)), _time_at(prof, np.array(s_out))
+        done = t_out <= self.params.duration_s
+        sel = np.flatnonzero(done)
+        return _truth.PassPlan([seg_ids[j] for j in sel], [sec_ids[j] for j in sel], t_in[sel], t_out[sel],
+                               np.asarray(full, bool)[sel], (np.array(s_out) - np.array(s_in))[sel])
+
+    # ---- generation ----------------------------------------------------------------------------
+    def stop(self) -> None:
+        """Ask a running :meth:`records` to end after the record in hand (thread/signal safe)."""
+        self._stop.set()
+
+    def records(self) -> Iterator[Record]:
+        """All records of the run in availability order, paced by ``time_scale``."""
+        if self._done:
+            raise RuntimeError("a FleetSim runs once; make a new one (same seed → same records)")
+        p = self.params
+        nb = len(self.buses)
+        fs_int = self.fs_out * self.oversample
+        bank = QuarterBusBank(fs_int, nb, p.quarter_bus)
+        from pipeline.science.wk import WkFilter
+        wk = WkFilter(self.fs_out, nb)
+        n_chunk = int(round(p.chunk_s * self.fs_out))
+        n_block_out = int(round(p.block_s * self.fs_out))
+        n_total = int(np.floor(p.duration_s * self.fs_out + 1e-9))
+        rates = np.array([self.fs_out * (1.0 + b.clock.drift) for b in self.buses])    # samples per true second
+        gps_ptr = [0] * nb
+        wall0 = time.monotonic()
+        k0 = 0
+        block = 0
+        while k0 < n_total and not self._stop.is_set():
+            n_out = min(n_block_out, n_total - k0)
+            kk = k0 + np.arange(n_out * self.oversample) / self.oversample      # output-sample units
+            zr = np.empty((nb, kk.size))
+            for b, bus in enumerate(self.buses):
+                t = kk / rates[b]
+                s, _ = bus.profile.at(t)
+                zr[b] = self._road_input(bus.itinerary, s)
+            acc = bank.process(zr)[:, ::self.oversample]
+            self._acc.add(k0, wk.process(acc))
+            out: list[tuple[float, int, int, Record]] = []
+            for b, bus in enumerate(self.buses):
+                noise = rng_for(p.seed, "noise", b, block).standard_normal(n_out) * p.noise_mps2
+                sig = (acc[b] + noise + (G0 if p.gravity else 0.0)).astype(np.float32)
+                for j in range(0, n_out, n_chunk):
+                    kc = k0 + j
+                    t0_ns = p.epoch_ns + int(round(bus.clock.offset_s * 1e9)) + (kc * 10**9) // int(self.fs_out)
+                    rec = AccelChunk(bus.bus_id, t0_ns, self.fs_out, sig[j:j + n_chunk].copy(), p.gravity)
+                    out.append(((kc + min(n_chunk, n_out - j)) / rates[b], 0, b, rec))
+                t_end = (k0 + n_out) / rates[b]
+                gp, tr = gps_ptr[b], bus.gps
+                while gp < tr.t_true_s.size and tr.t_true_s[gp] < t_end:
+                    out.append((float(tr.t_true_s[gp]), 1, b, self._fix(bus, gp)))
+                    gp += 1
+                gps_ptr[b] = gp
+            out.sort(key=lambda r: (r[0], r[1], r[2]))
+            for t_avail, _, _, rec in out:
+                if self._stop.is_set():
+                    break
+                if self.time_scale > 0:
+                    delay = wall0 + t_avail / self.time_scale - time.monotonic()
+                    if delay > 0 and self._stop.wait(delay):
+                        break
+                yield rec
+            k0 += n_out
+            block += 1
+        self._done = not self._stop.is_set()
+        self._complete = k0 >= n_total
+
+    def _road_input(self, it: Itinerary, s: np.ndarray) -> np.ndarray:
+        """Tyre-smoothed elevation (304 mm moving average) under the bus at distances s."""
+        k, c = it.locate(s)
+        z = np.empty(s.shape)
+        for kk in np.unique(k):
+            m = k == kk
+            sec = self.network.sections[it.pieces[kk].section_id]
+            surf = self.surface.section(sec.section_id, sec.length_m)
+            z[m] = box_average_at(surf.elev_m, surf.dx_m, self.params.quarter_bus.tyre_base_m, c[m])
+        return z
+
+    def _fix(self, bus: BusPlan, j: int) -> GpsFix:
+        tr = bus.gps
+        lat, lon = self.network.to_wgs84(tr.x_m[j], tr.y_m[j])
+        t_bus = bus.clock.to_bus(tr.t_true_s[j])
+        return GpsFix(bus.bus_id, self.params.epoch_ns + int(round(float(t_bus) * 1e9)), round(float(lat), 8),
+                      round(float(lon), 8), round(float(tr.alt_m[j]), 2), round(float(tr.speed_mps[j]), 3),
+                      round(float(tr.course_deg[j]), 2), float(tr.hdop[j]))
+
+    # ---- ground truth --------------------------------------------------------------------------
+    def run(self) -> int:
+        """Generate everything without pacing (for truth only); returns the number of records."""
+        scale, self.time_scale = self.time_scale, 0.0
+        try:
+            return sum(1 for _ in self.records())
+        finally:
+            self.time_scale = scale
+
+    def pass_rows(self) -> list[dict]:
+        p = self.params
+        rows = []
+        for b, bus in enumerate(self.buses):
+            pp = bus.passes
+            bri = self._acc.bri(b)
+            for j in range(len(pp.segment_id)):
+                t0, t1 = float(pp.t_enter[j]), float(pp.t_exit[j])
+                tt = np.linspace(t0, t1, 21)
+                _, vv = bus.profile.at(tt)
+                flags = [] if pp.full[j] else ["partial"]
+                if t0 < p.warmup_s:
+                    flags.append("warmup")
+                rows.append({
+                    "bus_id": bus.bus_id, "segment_id": pp.segment_id[j], "section_id": pp.section_id[j],
+                    "t_enter_s": t0, "t_exit_s": t1,
+                    "t_enter_ns": p.epoch_ns + int(round(float(bus.clock.to_bus(t0)) * 1e9)),
+                    "t_exit_ns": p.epoch_ns + int(round(float(bus.clock.to_bus(t1)) * 1e9)),
+                    "speed_kmh": (float(pp.length_m[j]) / (t1 - t0) * 3.6) if t1 > t0 else float("nan"),
+                    "speed_sd_kmh": float(np.std(vv) * 3.6), "bri_m_s2": float(bri[j]), "flags": ";".join(flags)})
+        return rows
+
+    def segment_rows(self, passes: list[dict] | None = None) -> list[dict]:
+        passes = self.pass_rows() if passes is None else passes
+        by_seg: dict[str, list[dict]] = {}
+        for r in passes:
+            if not r["flags"]:
+                by_seg.setdefault(r["segment_id"], []).append(r)
+        touched: dict[str, list] = {}
+        for bus in self.buses:
+            for pc in bus.itinerary.pieces:
+                touched.setdefault(pc.section_id, [])
+        rows = []
+        for sid in sorted({r["section_id"] for r in passes} | set()):
+            sec = self.network.sections[sid]
+            surf = self.surface.section(sid, sec.length_m)
+            iri = _truth.segment_iri(surf.elev_m, surf.dx_m, [(g.chainage_from_m, g.chainage_to_m) for g in sec.segments])
+            for g, val in zip(sec.segments, iri):
+                ps = by_seg.get(g.segment_id, [])
+                bri = np.array([r["bri_m_s2"] for r in ps])
+                spd = np.array([r["speed_kmh"] for r in ps])
+                defects = [d for d in surf.defects if g.chainage_from_m <= d["at_m"] < g.chainage_to_m]
+                rows.append({"segment_id": g.segment_id, "section_id": sid, "road_class": sec.road_class,
+                             "chainage_from_m": g.chainage_from_m, "chainage_to_m": g.chainage_to_m,
+                             "length_m": g.length_m, "iso_class": surf.iso_class, "gd_n0_m3": surf.gd_n0_m3,
+                             "iri_m_per_km": val, "n_passes": len(ps),
+                             "bri_mean_m_s2": float(bri.mean()) if bri.size else float("nan"),
+                             "bri_sd_m_s2": float(bri.std()) if bri.size > 1 else float("nan"),
+                             "speed_mean_kmh": float(spd.mean()) if spd.size else float("nan"),
+                             "n_defects": len(defects)})
+        return rows
+
+    def write_truth(self, directory: str | Path) -> Path:
+        """Write the ground truth (runs the simulation first if it has not run to the end)."""
+        if not getattr(self, "_complete", False):
+            self.run()
+        d = Path(directory)
+        d.mkdir(parents=True, exist_ok=True)
+        passes = self.pass_rows()
+        segs = self.segment_rows(passes)
+        _truth.write_csv(d / "passes.csv", passes, list(passes[0].keys()) if passes else ["bus_id"])
+        _truth.write_csv(d / "segments.csv", segs, list(segs[0].keys()) if segs else ["segment_id"])
+        secs = []
+        for sid, s in sorted(self.surface.sections().items()):
+            secs.append({"section_id": sid, "length_m": s.length_m, "iso_class": s.iso_class, "gd_n0_m3": s.gd_n0_m3,
+                         "rough": int(s.rough), "defects": json_compact(s.defects)})
+        _truth.write_csv(d / "sections.csv", secs, ["section_id", "length_m", "iso_class", "gd_n0_m3", "rough", "defects"])
+        buses = [{"bus_id": b.bus_id, "route": b.route.name, "start_s": b.start_s, "clock_offset_s": b.clock.offset_s,
+                  "clock_drift_ppm": b.clock.drift * 1e6, "accel_mps2": b.profile.accel_mps2, "brake_mps2": b.profile.brake_mps2,
+                  "distance_m": float(b.profile.at(np.array([self.params.duration_s]))[0][0]),
+                  "gps_fixes": int(b.gps.t_true_s.size), "gps_dropped": b.gps.n_dropped,
+                  "gps_outliers": int(b.gps.outlier.sum()),
+                  "stops": sum(1 for e in b.profile.events if e["kind"] == "stop"),
+                  "signal_stops": sum(1 for e in b.profile.events if e["kind"] == "signal")} for b in self.buses]
+        _truth.write_csv(d / "buses.csv", buses, list(buses[0].keys()))
+        _truth.write_json(d / "routes.json", {"routes": [r.to_dict() for r in self.routes],
+                                              "buses": [{"bus_id": b.bus_id, "route": b.route.name, "start_s": b.start_s} for b in self.buses]})
+        _truth.write_json(d / "params.json", {"format": "busride-sim-truth/1", "params": self.params.to_dict(),
+                                              "time_scale": self.time_scale, "oversample": self.oversample,
+                                              "network": {"name": self.network.name, "epsg": self.network.epsg,
+                                                          "fingerprint": self.network.fingerprint,
+                                                          "sections": len(self.network.sections)}})
+        return d
+
+
+def json_compact(obj: object) -> str:
+    import json
+    return json.dumps(obj, separators=(",", ":"), default=_truth._default)
+
+
+def _time_at(prof: SpeedProfile, s_q: np.ndarray) -> np.ndarray:
+    """First true time the bus reaches distance s (∞ if never)."""
+    i = np.searchsorted(prof.s, s_q, side="left")
+    out = np.full(s_q.shape, np.inf)
+    ok = i < prof.s.size
+    i1 = np.clip(i, 1, prof.s.size - 1)
+    s0, s1 = prof.s[i1 - 1], prof.s[i1]
+    t0, t1 = prof.t[i1 - 1], prof.t[i1]
+    with np.errstate(invalid="ignore", divide="ignore"):
+        f = np.where(s1 > s0, (s_q - s0) / (s1 - s0), 1.0)
+    out[ok] = (t0 + np.clip(f, 0, 1) * (t1 - t0))[ok]
+    out[s_q <= prof.s[0]] = prof.t[0]
+    return out
