@@ -24,10 +24,11 @@ import numpy as np
 
 from edge.sim.bus import QuarterBusBank
 from edge.sim.gps import BusClock, GpsParams, GpsTrack, simulate_track
-from edge.sim.network import SimNetwork, grid
+from edge.sim.network import SimNetwork, from_pipeline_network, grid_pipeline
+from edge.sim.paths import grid_loops, load_routes, random_routes
 from edge.sim.rng import rng_for
 from edge.sim.roads import RoadParams, RoadSurface
-from edge.sim.routes import Itinerary, Route, build_itinerary, grid_loops, validate
+from edge.sim.routes import Itinerary, Route, build_itinerary, validate
 from edge.sim.speed import SpeedParams, SpeedProfile, build_profile
 from edge.sim import truth as _truth
 from edge.sources.base import AccelChunk, GpsFix, Record
@@ -112,8 +113,18 @@ class FleetSim:
             raise ValueError(f"--time-scale must be ≥ 0 (0 = as fast as possible), got {time_scale}")
         self.params = params
         self.time_scale = float(time_scale)
-        self.network = network if network is not None else grid()
-        self.routes = routes if routes else grid_loops(self.network, max(1, min(params.n_buses, 6)), params.seed)
+        n_routes = max(1, min(params.n_buses, 6))
+        if network is None:
+            network, nodes = grid_pipeline()
+            routes = routes or grid_loops(network, nodes, n_routes, params.seed)
+        elif not isinstance(network, SimNetwork):
+            network = from_pipeline_network(network)          # a pipeline.network.Network
+        self.network = network
+        if not routes and network.source is not None and network.source.routes:
+            routes = load_routes([], network)
+        self.routes = routes or random_routes(network, n_routes, params.seed)
+        if not self.routes:
+            raise ValueError("no routes: the network has no road a bus can drive")
         for r in self.routes:
             validate(r, self.network)
         self.surface = RoadSurface(params.seed, params.road)
@@ -122,8 +133,6 @@ class FleetSim:
         self.fs_out = float(params.rate_hz)
         self.oversample = int(np.ceil(params.min_internal_hz / self.fs_out)) if self.fs_out < params.min_internal_hz else 1
         self.buses = [self._plan(i) for i in range(params.n_buses)]
-        self._acc = _truth.BriAccumulator([b.passes for b in self.buses],
-                                          np.array([self.fs_out * (1.0 + b.clock.drift) for b in self.buses]))
 
     # ---- planning ------------------------------------------------------------------------------
     def _plan(self, i: int) -> BusPlan:
@@ -171,7 +180,8 @@ class FleetSim:
     def records(self) -> Iterator[Record]:
         """All records of the run in availability order, paced by ``time_scale``."""
         if self._done:
-            raise RuntimeError("a FleetSim runs once; make a new one (same seed → same records)")
+            raise RuntimeError("this FleetSim has run to the end; make a new one (same seed → same records)")
+        self._stop.clear()
         p = self.params
         nb = len(self.buses)
         fs_int = self.fs_out * self.oversample
@@ -182,6 +192,8 @@ class FleetSim:
         n_block_out = int(round(p.block_s * self.fs_out))
         n_total = int(np.floor(p.duration_s * self.fs_out + 1e-9))
         rates = np.array([self.fs_out * (1.0 + b.clock.drift) for b in self.buses])    # samples per true second
+        self._acc = _truth.BriAccumulator([b.passes for b in self.buses], rates)
+        self._complete = False
         gps_ptr = [0] * nb
         wall0 = time.monotonic()
         k0 = 0

@@ -170,3 +170,56 @@ def from_polylines(lines: dict[str, np.ndarray], epsg: int, road_class: str = "p
         sections.append(SimSection(fwd, xy, road_class, a, b, cut_segments(fwd, length, segment_m), rev, name))
         sections.append(SimSection(rev, xy[::-1].copy(), road_class, b, a, cut_segments(rev, length, segment_m), fwd, name))
     return SimNetwork(sections, epsg, name="polylines", signal_nodes=set())
+
+
+def from_pipeline_network(net, segment_length: float = 100.0) -> SimNetwork:
+    """The simulator's view of a ``pipeline.network.Network``: its directed sections and segment ids.
+
+    Section and segment ids, chainage and geometry are the pipeline's own, so ground truth keyed
+    by segment id compares directly with what the pipeline maps.
+    """
+    sg = net.segments(segment_length)
+    sections = []
+    for s in range(sg.n_sections):
+        i0, n = int(sg.sec_seg0[s]), int(sg.sec_nbins[s])
+        segs = tuple(SimSegment(sg.seg_id[i], float(sg.seg_from[i]), float(sg.seg_to[i])) for i in range(i0, i0 + n))
+        r = int(sg.sec_reverse[s])
+        sections.append(SimSection(sg.sec_id[s], np.asarray(sg.section_xy(s), float), sg.seg_class[i0] or "",
+                                   f"n{int(sg.sec_start[s])}", f"n{int(sg.sec_end[s])}", segs,
+                                   sg.sec_id[r] if r >= 0 else None, sg.seg_name[i0]))
+    out = SimNetwork(sections, net.epsg, name=f"pipeline:{sg.snapshot_hash}", source=net)
+    return out
+
+
+def grid_pipeline(nx: int = 6, ny: int = 6, spacing_m: float = 400.0, origin_xy: tuple[float, float] = (28000.0, 36000.0),
+                  epsg: int = SVY21) -> tuple[SimNetwork, dict[tuple[int, int], str]]:
+    """The synthetic grid built *through* ``pipeline.network`` (so the pipeline can load and match on
+    the very same network, same segment ids). Returns the view and a map grid node (i, j) → node id."""
+    from pipeline.network import Way, build
+
+    to_ll = Transformer.from_crs(epsg, 4326, always_xy=True)
+    classes = ("primary", "tertiary", "residential")
+    x0, y0 = origin_xy
+    ways = []
+    for j in range(ny):   # east–west roads
+        xs = x0 + spacing_m * np.arange(nx)
+        lon, lat = to_ll.transform(xs, np.full(nx, y0 + j * spacing_m))
+        ways.append(Way(np.column_stack([lon, lat]), 0, f"Grid Road {j}", classes[j % 3], f"row{j}"))
+    for i in range(nx):   # north–south roads
+        ys = y0 + spacing_m * np.arange(ny)
+        lon, lat = to_ll.transform(np.full(ny, x0 + i * spacing_m), ys)
+        ways.append(Way(np.column_stack([lon, lat]), 0, f"Grid Avenue {i}", classes[i % 3], f"col{i}"))
+    net = build(ways, epsg=epsg, sources=[f"synthetic grid {nx}x{ny} @ {spacing_m:g} m"])
+    view = from_pipeline_network(net)
+    view.name = f"grid{nx}x{ny}@{spacing_m:g}m:{view.name.split(':', 1)[1]}"
+    nodes: dict[tuple[int, int], str] = {}
+    for sec in view.sections.values():
+        for (x, y), nid in ((sec.xy[0], sec.from_node), (sec.xy[-1], sec.to_node)):
+            i, j = int(round((x - x0) / spacing_m)), int(round((y - y0) / spacing_m))
+            nodes[(i, j)] = nid
+    return view, nodes
+
+
+def geojson_of(view: SimNetwork):
+    """GeoJSON of the network for `busride network build` (two-way roads as one feature each)."""
+    return view.to_geojson()

@@ -90,38 +90,6 @@ def default_stops(route: Route, seed: int, spacing_m: float = 400.0) -> np.ndarr
     return s[(s > 20.0) & (s < route.length_m - 20.0)]
 
 
-def grid_loops(net: SimNetwork, n_routes: int, seed: int, min_blocks: int = 1, max_blocks: int = 3) -> list[Route]:
-    """Rectangular loops on a :func:`edge.sim.network.grid` network (deterministic per seed)."""
-    nodes = {s.from_node for s in net.sections.values()}
-    ii = sorted({int(n[1:].split("_")[0]) for n in nodes})
-    jj = sorted({int(n.split("_")[1]) for n in nodes})
-    nx, ny = len(ii), len(jj)
-    routes = []
-    for r in range(n_routes):
-        g = rng_for(seed, "grid-route", r)
-        w = int(g.integers(min_blocks, min(max_blocks, nx - 1) + 1))
-        h = int(g.integers(min_blocks, min(max_blocks, ny - 1) + 1))
-        i0 = int(g.integers(0, nx - w))
-        j0 = int(g.integers(0, ny - h))
-        corners = [(i0, j0), (i0 + w, j0), (i0 + w, j0 + h), (i0, j0 + h)]
-        if g.uniform() < 0.5:
-            corners = corners[::-1]
-        k = int(g.integers(0, 4))
-        corners = corners[k:] + corners[:k]
-        path = []
-        for (a, b), (c, d) in zip(corners, corners[1:] + corners[:1]):
-            steps = max(abs(c - a), abs(d - b))
-            for t in range(steps):
-                p = (a + (c - a) * t // steps, b + (d - b) * t // steps)
-                q = (a + (c - a) * (t + 1) // steps, b + (d - b) * (t + 1) // steps)
-                path.append(f"g{p[0]}_{p[1]}>g{q[0]}_{q[1]}")
-        pieces = [Piece(sid, 0.0, net.sections[sid].length_m) for sid in path]
-        route = Route(f"loop{r}", pieces, None, True)
-        route.stops_s = default_stops(route, seed)
-        routes.append(route)
-    return routes
-
-
 @dataclass
 class Itinerary:
     """What one bus drives, indexed by distance s (m) from where it starts."""

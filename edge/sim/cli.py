@@ -1,0 +1,171 @@
+"""``busride fleet``: a simulated fleet publishing over Zenoh through the edge publisher."""
+
+from __future__ import annotations
+
+import argparse
+import datetime as _dt
+import logging
+import signal
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+from busride.errors import UserError
+
+log = logging.getLogger("busride.fleet")
+
+
+def register(subparsers) -> None:
+    p = subparsers.add_parser(
+        "fleet", help="simulate N buses (seat vibration + GPS) and publish them over Zenoh",
+        description=("Simulate a fleet of city buses on a road network with a hidden road surface "
+                     "(ISO 8608 + defects), the paper's quarter-bus seat model and a realistic GPS, and "
+                     "publish every bus's acceleration and GPS through the edge publisher (spool, "
+                     "sequence numbers, confirmations). Deterministic per --seed; --truth writes the "
+                     "ground truth (true IRI per segment, true BRI per pass) for accuracy checks."),
+        formatter_class=argparse.ArgumentDefaultsHelpFormatter)
+    p.add_argument("--connect", nargs="+", metavar="ENDPOINT", required=True,
+                   help="Zenoh router endpoint(s), e.g. tcp/127.0.0.1:7447 (client mode)")
+    p.add_argument("--buses", type=int, default=4, help="number of buses")
+    p.add_argument("--duration", type=float, default=600.0, help="simulated seconds per bus")
+    p.add_argument("--time-scale", type=float, default=1.0,
+                   help="pacing: 1 = real time, 10 = ten times faster, 0 = as fast as possible")
+    p.add_argument("--seed", type=int, default=0, help="random seed (same seed -> identical records)")
+    p.add_argument("--rate", type=float, default=750.0, help="accelerometer sample rate, Hz (e.g. 750, 200)")
+    p.add_argument("--truth", metavar="DIR", help="write the ground truth here when the run ends")
+    g = p.add_mutually_exclusive_group()
+    g.add_argument("--network", metavar="NET", help="road network: a NET file from `busride network build`, "
+                   "or any source `pipeline.network` reads (GeoJSON, Overpass JSON, .osm.pbf, GTFS)")
+    g.add_argument("--osm", metavar="FILE", help="road network from an OSM file (Overpass JSON or .osm.pbf)")
+    p.add_argument("--routes", nargs="+", metavar="FILE", default=[],
+                   help="bus routes (LTA route GeoJSON, GTFS feed), snapped to the network; default: the "
+                   "network's own routes, rectangular loops on the synthetic grid, or random drives")
+    p.add_argument("--grid", default="6x6", metavar="NXxNY", help="synthetic grid size when no network is given")
+    p.add_argument("--fleet", default="sim", help="fleet name (key level busride/v1/<fleet>/...)")
+    p.add_argument("--spool", metavar="DIR", help="spool directory (default: a fresh temporary one, removed at exit)")
+    p.add_argument("--block", type=float, default=0.2, help="seconds of acceleration per wire block")
+    p.add_argument("--noise", type=float, default=0.02, help="accelerometer white noise sigma, m/s^2")
+    p.add_argument("--gravity", action="store_true", help="include gravity (+9.80665 m/s^2) in the samples")
+    p.add_argument("--start", default=None, metavar="ISO|now",
+                   help="UTC time of the run's start (default 2026-01-05T08:00:00Z, fixed for reproducibility)")
+    p.add_argument("--wait-confirmed", type=float, default=10.0, metavar="S",
+                   help="at the end, wait up to S seconds for the fleet side to confirm everything")
+    p.set_defaults(func=run)
+
+
+def _epoch_ns(text: str | None) -> int | None:
+    if text is None:
+        return None
+    if text == "now":
+        return time.time_ns()
+    try:
+        t = _dt.datetime.fromisoformat(text.replace("Z", "+00:00"))
+    except ValueError:
+        raise UserError(f"--start {text!r}: expected an ISO 8601 time like 2026-01-05T08:00:00Z or 'now'") from None
+    if t.tzinfo is None:
+        t = t.replace(tzinfo=_dt.timezone.utc)
+    return int(t.timestamp() * 1e9)
+
+
+def _network(args):
+    from edge.sim.network import from_pipeline_network, grid_pipeline
+
+    src = args.network or args.osm
+    if src is None:
+        try:
+            nx, ny = (int(v) for v in args.grid.lower().split("x"))
+        except ValueError:
+            raise UserError(f"--grid {args.grid!r}: expected NXxNY like 6x6") from None
+        if not (2 <= nx <= 60 and 2 <= ny <= 60):
+            raise UserError(f"--grid {args.grid}: each side must be 2..60 nodes")
+        return grid_pipeline(nx, ny)
+    path = Path(src)
+    if not path.exists():
+        raise UserError(f"{'--network' if args.network else '--osm'} {src}: no such file")
+    from pipeline.network import Network, load_network
+    try:
+        try:
+            net = Network.load(path)
+        except Exception:
+            net = load_network(path)
+    except (OSError, ValueError, KeyError) as exc:
+        raise UserError(f"{src}: cannot read road network ({exc})") from None
+    return from_pipeline_network(net), None
+
+
+def run(args) -> int:
+    from edge.sim.fleet import FleetSim, SimParams
+    from edge.sim.paths import grid_loops, load_routes
+
+    epoch = _epoch_ns(args.start)
+    for r in args.routes:
+        if not Path(r).exists():
+            raise UserError(f"--routes {r}: no such file")
+    net, nodes = _network(args)
+    try:
+        routes = load_routes(args.routes, net) if args.routes else None
+        if routes is None and nodes is not None:
+            routes = grid_loops(net, nodes, max(1, min(args.buses, 6)), args.seed)
+        kw = {} if epoch is None else {"epoch_ns": epoch}
+        params = SimParams(n_buses=args.buses, duration_s=args.duration, seed=args.seed, rate_hz=args.rate,
+                           noise_mps2=args.noise, gravity=args.gravity, fleet=args.fleet, **kw)
+        sim = FleetSim(net, routes, params=params, time_scale=args.time_scale)
+    except ValueError as exc:
+        raise UserError(str(exc)) from None
+
+    from edge.publisher import FleetPublisher
+
+    tmp = None
+    spool = args.spool
+    if spool is None:
+        tmp = tempfile.TemporaryDirectory(prefix="busride-fleet-spool-")
+        spool = tmp.name
+    stop_reason: list[str] = []
+
+    def _stop(signum, _frame):
+        stop_reason.append(signal.Signals(signum).name)
+        sim.stop()
+
+    old = {s: signal.signal(s, _stop) for s in (signal.SIGINT, signal.SIGTERM)}
+    pub = FleetPublisher(list(args.connect), args.fleet, spool, block_s=args.block)
+    n = 0
+    try:
+        bar = _progress(args.duration * args.buses)
+        batch, last_t = [], 0.0
+        for rec in sim.records():
+            batch.append(rec)
+            if len(batch) >= 64 or args.time_scale > 0:
+                pub.publish_batch(batch)
+                n += len(batch)
+                batch = []
+            if bar is not None and getattr(rec, "samples", None) is not None:
+                bar.update(len(rec.samples) / rec.rate_hz)
+        if batch:
+            pub.publish_batch(batch)
+            n += len(batch)
+        if bar is not None:
+            bar.close()
+        pub.flush(timeout=30.0)
+        if not stop_reason and args.wait_confirmed > 0:
+            pub.wait_confirmed(timeout=args.wait_confirmed)
+    finally:
+        pub.close()
+        for s, h in old.items():
+            signal.signal(s, h)
+        if tmp is not None:
+            tmp.cleanup()
+    if args.truth:
+        if stop_reason:
+            log.warning("stopped by %s: ground truth covers the full planned run, not only what was sent", stop_reason[0])
+        sim.time_scale = 0.0
+        sim.write_truth(args.truth)
+    log.info("published %d records from %d buses%s", n, args.buses, f" (stopped by {stop_reason[0]})" if stop_reason else "")
+    return 0
+
+
+def _progress(total_s: float):
+    if not sys.stderr.isatty():
+        return None
+    from tqdm import tqdm
+    return tqdm(total=total_s, unit="bus-s", desc="fleet", file=sys.stderr)
