@@ -54,6 +54,7 @@ class SimParams:
     gravity: bool = False              # add +g to the samples (gravity_included=True)
     fleet: str = "sim"
     bus_prefix: str = "bus"
+    bus_ids: tuple[str, ...] | None = None   # explicit ids (else <prefix>000, <prefix>001, …)
     epoch_ns: int = DEFAULT_EPOCH_NS   # true time 0 (UTC ns); fixed so runs are reproducible
     clock_offset_s: tuple[float, float] = (-0.5, 0.5)
     clock_drift_ppm: tuple[float, float] = (-30.0, 30.0)
@@ -75,6 +76,8 @@ class SimParams:
             raise ValueError(f"chunk of {self.chunk_s} s is not a whole number of samples at {self.rate_hz:g} Hz")
         if self.block_s < self.chunk_s or abs(self.block_s / self.chunk_s - round(self.block_s / self.chunk_s)) > 1e-9:
             raise ValueError(f"block {self.block_s} s must be a whole number of {self.chunk_s} s chunks")
+        if self.bus_ids is not None and len(self.bus_ids) != self.n_buses:
+            raise ValueError(f"{len(self.bus_ids)} bus ids given for {self.n_buses} buses")
         if self.noise_mps2 < 0:
             raise ValueError(f"noise must be ≥ 0, got {self.noise_mps2}")
 
@@ -151,7 +154,8 @@ class FleetSim:
         s, v = prof.at(t_fix)
         x, y, h = it.position(s, self.network)
         track = simulate_track(rng_for(p.seed, "gps", i), p.gps, t_fix, x, y, v, h)
-        return BusPlan(i, f"{p.bus_prefix}{i:03d}", route, float(start_s), it, prof, clock, track, self._pass_plan(it, prof))
+        bus_id = p.bus_ids[i] if p.bus_ids else f"{p.bus_prefix}{i:03d}"
+        return BusPlan(i, bus_id, route, float(start_s), it, prof, clock, track, self._pass_plan(it, prof))
 
     def _pass_plan(self, it: Itinerary, prof: SpeedProfile) -> _truth.PassPlan:
         seg_ids, sec_ids, s_in, s_out, full = [], [], [], [], []

@@ -72,13 +72,17 @@ class BriAccumulator:
 
 
 def segment_iri(elev: np.ndarray, dx: float, edges: list[tuple[float, float]]) -> list[float]:
-    """IRI (m/km) of each (chainage_from, chainage_to) range of one section's profile."""
+    """IRI (m/km) of each (chainage_from, chainage_to) range of one section's profile.
+
+    Edges are rounded to the micrometre first: network chainages carry float noise (99.99999999998
+    for 100 m) and a golden-car step sits exactly on every whole 25 mm, so without rounding a step
+    on the edge would flip between neighbouring segments."""
     res = iri_intervals(elev, dx, 100.0)
-    out = []
-    for a, b in edges:
-        means, count = bin_means(res.rectified_slope, res.positions_m, np.array([a, b]))
-        out.append(float(1000.0 * means[0]) if count[0] > 0 else float("nan"))
-    return out
+    # One binning over all edges (the segments tile the section): bins are [a, b) except the last,
+    # which is closed, exactly as iri_intervals bins its intervals.
+    e = np.round(np.array([a for a, _ in edges] + [edges[-1][1]]), 6)
+    means, count = bin_means(res.rectified_slope, res.positions_m, e)
+    return [float(1000.0 * m) if c > 0 else float("nan") for m, c in zip(means, count)]
 
 
 def write_csv(path: Path, rows: list[dict], columns: list[str]) -> None:
