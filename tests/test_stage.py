@@ -112,3 +112,24 @@ def test_batched_messages_equal_one_by_one(tmp_path):
         stage.flush()
         got = _store_contents(st)
     assert got == ref and len(ref[0]) >= 15
+
+
+def test_gap_and_bad_input_keep_the_stage_running(tmp_path):
+    run = make_run(duration_s=60, fs=100, seed=8)
+    msgs = _messages(run, "bus1")
+    with SegmentStore(tmp_path / "s.db") as st:
+        stage = PipelineStage(None, None, st, matcher_factory=lambda _n: AlongTrackMatcher())
+        dropped = [m for m in msgs if m.stream == "accel" and m.seq == 25]
+        for m in msgs:
+            if m in dropped:
+                stage.on_gap("bus1")  # the edge said: block discarded (spool full)
+                continue
+            stage.on_message(m)
+        stage.on_message(object())  # not a message: counted, ignored
+        stage.on_message(AccelChunk("bus2", 10**9, 10.0, np.zeros(10, np.float32)))  # W_k cannot run at 10 Hz
+        stage.flush()
+        assert stage.stats["ignored"] == 1 and stage.windowing.stats["rejected"] == 1
+        flagged = [p for p in st.passes() if "accel_gap" in p.flags]
+        assert len(flagged) == 1 and st.pass_count() >= 5
+        # on_gap released the buffered blocks at once: the gap reset the filter exactly once
+        assert stage.windowing.stats["resets"] == 2
