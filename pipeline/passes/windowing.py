@@ -434,7 +434,13 @@ class Windowing:
         sigma_t = math.hypot(se, sx)
         gq = float(getattr(c, "gps_quality", 1.0))
         flags: set[str] = set()
-        if not (r.speed_min_kmh <= speed_kmh <= r.speed_max_kmh):
+        # the table knows where its b1(v) was measured (its speed policy: interpolated = ok;
+        # extrapolated or refused = flagged); FlagRules' 10–80 km/h (Table 8) for a table without one
+        if hasattr(table, "speed_flag"):
+            out_of_range = str(np.ravel(table.speed_flag(np.array([speed_kmh])))[0]) != "ok"
+        else:
+            out_of_range = not (r.speed_min_kmh <= speed_kmh <= r.speed_max_kmh)
+        if out_of_range:
             flags.add("speed_out_of_range")
         if math.isfinite(min_v) and min_v < r.stop_speed_mps:
             flags.add("stop_inside")
