@@ -24,6 +24,7 @@ policy) names the network version; :func:`crosswalk` maps ids between two versio
 from __future__ import annotations
 
 import hashlib
+import math
 from dataclasses import dataclass
 from functools import cached_property
 
@@ -235,6 +236,16 @@ class Segmentation:
         rs = self.sec_reverse[sec]
         self.seg_reverse = np.where(rs >= 0, self.sec_seg0[np.maximum(rs, 0)] + (nb[sec] - 1 - k), -1)
 
+    def cur_k(self, s: int, off: float) -> int:
+        """Bin index of chainage ``off`` on section ``s``."""
+        n = int(self.sec_nbins[s])
+        L = float(self.sec_length[s])
+        return min(n - 1, max(0, int(math.floor(off / L * n)))) if L > 0 else 0
+
+    def bin_edge(self, s: int, k: int) -> float:
+        """Chainage where bin ``k`` of section ``s`` starts."""
+        return float(k * self.sec_length[s] / self.sec_nbins[s])
+
     @property
     def n_segments(self) -> int:
         return len(self.seg_id)
@@ -243,7 +254,7 @@ class Segmentation:
         """Vectorised: segment index for (section, chainage) pairs."""
         section = np.asarray(section, np.int64)
         n = self.sec_nbins[section]
-        k = np.floor(np.asarray(offset, float) / self.sec_length[section] * n).astype(np.int64)
+        k = np.floor(np.asarray(offset, float) / np.maximum(self.sec_length[section], 1e-9) * n).astype(np.int64)
         return self.sec_seg0[section] + np.clip(k, 0, n - 1)
 
     def segment(self, key: int | str) -> Segment:
@@ -362,3 +373,4 @@ def crosswalk(old: Segmentation, new: Segmentation, tol_m: float = 5.0, min_over
             if frac >= min_overlap:
                 rows.append({"old_id": old.seg_id[i], "new_id": new.seg_id[int(sg)], "overlap": round(float(frac), 3)})
     return rows
+

@@ -1,0 +1,85 @@
+"""Candidate road positions for many GPS fixes at once (cKDTree over densified section points).
+
+The two directions of a two-way road share geometry, so only one of each twin pair is indexed and
+the twin is added afterwards (offset ``L - s``): half the tree, twice the candidates for free.
+Each hit is refined by an exact projection onto its polyline piece and the two neighbouring ones.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+from scipy.spatial import cKDTree
+
+from pipeline.network.geom import densify
+
+
+class CandidateIndex:
+    def __init__(self, seg, spacing_m: float = 10.0) -> None:
+        self.seg = seg
+        rev = seg.sec_reverse
+        S = seg.n_sections
+        primary = np.array([rev[s] < 0 or s < rev[s] for s in range(S)], bool)
+        pts, sec, piece = [], [], []
+        for s in np.nonzero(primary)[0]:
+            xy, cum = seg.section_xy(s), seg.section_cum(s)
+            p, c = densify(xy, spacing_m)
+            pts.append(p)
+            sec.append(np.full(len(c), s, np.int64))
+            piece.append(np.clip(np.searchsorted(cum, c, side="right") - 1, 0, max(0, len(cum) - 2)))
+        self.xy = np.concatenate(pts)
+        self.sec = np.concatenate(sec)
+        self.piece = np.concatenate(piece)
+        self.tree = cKDTree(self.xy)
+        self.n_pieces = np.diff(seg.sec_ptr) - 1
+
+    def query(self, q: np.ndarray, radius_m: float, k: int = 24, max_cand: int = 8):
+        """Best candidates per fix: arrays (Q, max_cand*2) of section, chainage, distance (inf = none)."""
+        seg = self.seg
+        Q = len(q)
+        kk = min(k, len(self.xy))
+        d, j = self.tree.query(q, k=kk, distance_upper_bound=radius_m + 10.0)
+        d = d.reshape(Q, kk)
+        j = j.reshape(Q, kk)
+        ok = np.isfinite(d)
+        j = np.where(ok, j, 0)
+        s = self.sec[j]
+        p0 = self.piece[j]
+        # exact projection onto pieces p-1, p, p+1 of the hit's section
+        best_d = np.full((Q, kk), np.inf)
+        best_c = np.zeros((Q, kk))
+        for dp in (-1, 0, 1):
+            p = np.clip(p0 + dp, 0, np.maximum(self.n_pieces[s] - 1, 0))
+            gi = seg.sec_ptr[s] + p
+            A = seg.sec_xy[gi]
+            B = seg.sec_xy[np.minimum(gi + 1, seg.sec_ptr[s + 1] - 1)]
+            AB = B - A
+            L2 = np.einsum("...i,...i->...", AB, AB)
+            t = np.clip(np.einsum("...i,...i->...", q[:, None, :] - A, AB) / np.where(L2 > 0, L2, 1.0), 0.0, 1.0)
+            P = A + t[..., None] * AB
+            dist = np.hypot(*(q[:, None, :] - P).transpose(2, 0, 1))
+            better = dist < best_d
+            best_d = np.where(better, dist, best_d)
+            best_c = np.where(better, seg.sec_cum[gi] + t * np.sqrt(L2), best_c)
+        best_d = np.where(ok & (best_d <= radius_m), best_d, np.inf)
+        # one entry per (fix, section): sort by section then distance, keep the first of each run
+        o = np.argsort(s * 1e7 + np.minimum(best_d, 9e6), axis=1, kind="stable")
+        s = np.take_along_axis(s, o, 1)
+        best_d = np.take_along_axis(best_d, o, 1)
+        best_c = np.take_along_axis(best_c, o, 1)
+        dup = np.zeros_like(ok)
+        dup[:, 1:] = s[:, 1:] == s[:, :-1]
+        best_d = np.where(dup, np.inf, best_d)
+        o = np.argsort(best_d, axis=1, kind="stable")[:, :max_cand]
+        s = np.take_along_axis(s, o, 1)
+        dd = np.take_along_axis(best_d, o, 1)
+        cc = np.take_along_axis(best_c, o, 1)
+        # add the twin directions
+        r = seg.sec_reverse[s]
+        has = (r >= 0) & np.isfinite(dd)
+        s2 = np.where(has, r, s)
+        c2 = np.where(has, seg.sec_length[s2] - cc, cc)
+        d2 = np.where(has, dd, np.inf)
+        sec = np.concatenate([s, s2], axis=1)
+        off = np.concatenate([cc, c2], axis=1)
+        dist = np.concatenate([dd, d2], axis=1)
+        return sec, off, dist

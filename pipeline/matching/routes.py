@@ -1,0 +1,118 @@
+"""A bus route as a path over the network: the route polyline (GTFS shape / LTA line) matched
+offline onto directed sections, giving the sequence of sections and segments with route chainage.
+This is what the simulator drives along and what route-aware matching prefers.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from pipeline.network.geom import cumlen, densify
+
+
+@dataclass
+class RoutePath:
+    route_id: str
+    sections: np.ndarray          # section indices in travel order (a section may repeat on loops)
+    legs: list[tuple[int, float, float]]   # (section index, chainage from, chainage to) in travel order
+    xy: np.ndarray                # (n, 2) metric polyline of the path on the network
+    cum: np.ndarray               # chainage (m) at each vertex of xy
+    segments: list[tuple[str, float, float]]   # (segment_id, route chainage from, to)
+    all_sections: np.ndarray | None = None     # every section the route uses (all its pieces on the network)
+
+    @property
+    def length_m(self) -> float:
+        return float(self.cum[-1]) if len(self.cum) else 0.0
+
+    def point_at(self, s) -> np.ndarray:
+        """Metric (x, y) at route chainage(s) s."""
+        s = np.clip(np.asarray(s, float), 0.0, self.length_m)
+        return np.column_stack([np.interp(s, self.cum, self.xy[:, 0]), np.interp(s, self.cum, self.xy[:, 1])])
+
+    def segment_at(self, s) -> list[str]:
+        starts = np.array([a for _, a, _ in self.segments])
+        i = np.clip(np.searchsorted(starts, np.asarray(s, float), side="right") - 1, 0, len(starts) - 1)
+        return [self.segments[k][0] for k in np.atleast_1d(i)]
+
+
+def route_path(network, route, segment_length: float | None = None, step_m: float = 5.0) -> RoutePath:
+    """Match a route polyline (``network.routes`` id or an (n, 2) lon/lat array) onto the network.
+
+    Points every ``step_m`` along the polyline are matched with a tight σ (route lines follow the
+    road centre lines to a few metres) and the decided positions are joined by their graph paths.
+    Parts of the route with no road nearby (outside the extract) are left out.
+    """
+    from pipeline.matching.matcher import FleetMatcher
+
+    if isinstance(route, str):
+        rid, ll = route, network.routes[route].lonlat
+    else:
+        rid, ll = "route", np.asarray(route, float)
+    xy = network.to_xy(ll[:, 0], ll[:, 1])
+    pts, _ = densify(xy, step_m)
+    seg = None
+    # only the parts of the route over the network (route lines often run past an extract's edge);
+    # time = point index, so a stretch off the network is a time gap that splits the run
+    d, _ = m_index(network, segment_length).tree.query(pts, k=1, distance_upper_bound=30.0)
+    t = np.nonzero(np.isfinite(d))[0].astype(float)
+    pts = pts[np.isfinite(d)]
+    if len(pts) < 2:
+        raise ValueError(f"route {rid}: no part of it lies on the network")
+    m = FleetMatcher(network, route_aware=False, segment_length=segment_length, keep_matched=True,
+                     sigma_m=4.0, beta_m=3.0, lag=8, stand_window=0, max_gap_s=3.0, back_tol_m=5.0,
+                     vmax_mps=step_m * 8, uturn_penalty_m=200.0, max_outliers=2)
+    ll2 = network.to_lonlat(pts[:, 0], pts[:, 1])
+    m.push(["r"] * len(pts), t, ll2[:, 1], ll2[:, 0])
+    m.flush()
+    mt = m.pop_matched()
+    seg = m.seg
+    # legs: runs of the same section; consecutive runs joined by graph paths
+    runs: list[list[list]] = []
+    for s, o, st in zip(mt.section.tolist(), mt.offset_m.tolist(), mt.run_start.tolist()):
+        legs = runs[-1] if runs and not st else None
+        if legs is None:
+            runs.append([[s, o, o]])
+            continue
+        if legs[-1][0] == s:  # same section: never "go round the block" for a small step back
+            legs[-1][2] = max(legs[-1][2], o)
+            continue
+        ps = legs[-1][0]
+        via = m.graph.path_sections(int(seg.sec_end[ps]), int(seg.sec_start[s]))
+        if via is None or seg.sec_reverse[ps] == s:
+            runs.append([[s, o, o]])
+            continue
+        legs[-1][2] = float(seg.sec_length[ps])
+        for v in via:
+            legs.append([v, 0.0, float(seg.sec_length[v])])
+        legs.append([s, 0.0, o])
+    all_sections = np.unique([lg[0] for r in runs for lg in r]).astype(np.int64)
+    # the path the simulator drives: the longest continuous run
+    legs = max(runs, key=lambda r: sum(lg[2] - lg[1] for lg in r)) if runs else []
+    legs = [lg for lg in legs if lg[2] - lg[1] > 0.5]
+    parts, segs, acc = [], [], 0.0
+    for s, a, b in legs:
+        sxy, cum = seg.section_xy(s), seg.section_cum(s)
+        inner = (cum > a) & (cum < b)
+        p = np.vstack([[np.interp(a, cum, sxy[:, 0]), np.interp(a, cum, sxy[:, 1])], sxy[inner],
+                       [np.interp(b, cum, sxy[:, 0]), np.interp(b, cum, sxy[:, 1])]])
+        parts.append(p if not parts else p[1:] if np.allclose(p[0], parts[-1][-1]) else p)
+        n = int(seg.sec_nbins[s])
+        for k in range(n):
+            lo, hi = seg.bin_edge(s, k), seg.bin_edge(s, k + 1) if k + 1 < n else float(seg.sec_length[s])
+            x0, x1 = max(lo, a), min(hi, b)
+            if x1 > x0:
+                segs.append((seg.seg_id[seg.sec_seg0[s] + k], acc + x0 - a, acc + x1 - a))
+        acc += b - a
+    pxy = np.vstack(parts) if parts else np.zeros((0, 2))
+    return RoutePath(rid, np.array([lg[0] for lg in legs], np.int64), [tuple(lg) for lg in legs], pxy,
+                     cumlen(pxy) if len(pxy) else np.zeros(0), segs, all_sections)
+
+
+def m_index(network, segment_length):
+    from pipeline.matching.candidates import CandidateIndex
+    from pipeline.matching.matcher import _shared
+
+    seg = network.segments(segment_length or getattr(network, "default_segment_length", 100.0))
+    return _shared(seg, "cand", lambda: CandidateIndex(seg))
