@@ -30,7 +30,7 @@ class FlagRules:
     speed_min_kmh: float = 10.0  # Table 8's lowest bin: below it b1 is extrapolated
     speed_max_kmh: float = 80.0  # Table 8's highest bin
     stop_speed_mps: float = 1.0  # a GPS speed below 3.6 km/h inside the pass = the bus stopped
-    hard_brake_mps2: float = 2.0  # GPS speed derivative below -2 m/s² (buses: passengers standing)
+    hard_brake_mps2: float = 2.75  # GPS speed derivative below −2.75 m/s²: above service braking (≤ 2.5), near 0.3 g
     max_missing_frac: float = 0.02  # acceleration missing for more than 2 % of the pass time
     max_settling_frac: float = 0.01  # more than 1 % of the pass within settle_s after a filter reset
     min_gps_quality: float = 0.5  # matcher's 0..1 GPS quality
