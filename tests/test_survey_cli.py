@@ -110,3 +110,33 @@ def test_survey_errors(tmp_path, cli, capsys):
         assert main(["survey", *args]) == 2, args
         err = capsys.readouterr().err
         assert err.count("\n") == 1 and all(n in err for n in needles), (args, err)
+
+
+def test_survey_with_network_against_simulator_truth(tmp_path, cli):
+    """A simulated bus on the simulator's road network (a pipeline.network Network saved as a NET
+    file): `survey --network` matches it with pipeline.matching and gets the true per-pass BRI."""
+    from edge.sim.fleet import FleetSim
+    from edge.sources.base import AccelChunk
+    sim = FleetSim(n_buses=1, duration_s=200, seed=2, rate_hz=200)
+    sim.network.source.save(tmp_path / "city.net")
+    recs = list(sim.records())
+    truth = {(r["segment_id"]): r for r in sim.pass_rows() if not r["flags"]}
+    with (tmp_path / "acc.csv").open("w") as fa, (tmp_path / "gps.csv").open("w") as fg:
+        fa.write("t,az\n")
+        fg.write("t,lat,lon,speed,hdop\n")
+        for r in recs:
+            if isinstance(r, AccelChunk):
+                tt = r.t0_ns / 1e9 + np.arange(r.samples.size) / r.rate_hz
+                fa.write("".join(f"{a:.6f},{b:.6f}\n" for a, b in zip(tt, r.samples)))
+            else:
+                fg.write(f"{r.t_ns / 1e9:.6f},{r.lat_deg},{r.lon_deg},{r.speed_mps},{r.hdop}\n")
+    r = cli("survey", "--accel", str(tmp_path / "acc.csv"), "--gps", str(tmp_path / "gps.csv"),
+            "--network", str(tmp_path / "city.net"), "--format", "json")
+    assert r.returncode == 0, r.stderr
+    passes = json.loads(r.stdout)["passes"]
+    usable = [p for p in passes if not p["flags"] and p["segment_id"] in truth]
+    assert len(usable) >= 4
+    err = [abs(p["bri_m_s2"] / truth[p["segment_id"]]["bri_m_s2"] - 1) for p in usable]
+    assert np.median(err) < 0.05, err
+    for p in usable:
+        assert p["end_m"] > p["start_m"] and "of" in p["segment_id"]  # the network's segments and chainage
