@@ -73,7 +73,9 @@ class AlongTrackMatcher:
         still = np.isfinite(sp[-step.size:]) & (sp[-step.size:] < STILL_MPS)
         step = np.where(still, 0.0, step)
         d0 = tr.dist[-1] if tr.dist else 0.0
-        dist = d0 + np.concatenate(([0.0], np.cumsum(step))) if not tr.t else d0 + np.cumsum(step)
+        # cumsum seeded with d0 adds left to right exactly as fix-by-fix pushes would: the same
+        # distances (to the last bit) however the fixes are batched
+        dist = np.cumsum(np.concatenate(([d0], step))) if not tr.t else np.cumsum(np.concatenate(([d0], step)))[1:]
         if not tr.t:
             tr.t_enter = float(t[0])
         tr.t += t.tolist(); tr.lat += lat.tolist(); tr.lon += lon.tolist(); tr.hdop += hd.tolist(); tr.dist += dist.tolist()

@@ -127,8 +127,8 @@ class PipelineStage:
 
     def on_messages(self, batch: Iterable[Any]) -> None:
         """A batch of decoded messages (e.g. everything ingest received in the last 100 ms): the
-        accel blocks of many buses with the same rate and length are W_k-filtered in one call;
-        GPS fixes go to the matcher afterwards in event-time order. Same result as one by one."""
+        accel blocks of many buses with the same rate and length are W_k-filtered in one call, and
+        all GPS fixes go to the matcher in one push, in event-time order. Same passes as one by one."""
         groups: dict[tuple[float, int], list[Any]] = {}
         rest = []
         for m in batch:
@@ -155,8 +155,25 @@ class PipelineStage:
                                                   seqs=[m.seq for m in now])
                 msgs = later
         self._commit(self.windowing.poll())
-        for m in sorted(rest, key=lambda m: getattr(m, "t_ns", 0)):
-            self.on_message(m)
+        rest.sort(key=lambda m: getattr(m, "t_ns", 0))
+        gps = [m for m in rest if getattr(m, "stream", "") == "gps" and getattr(m, "message", None) is not None]
+        if gps:  # all fixes of the batch in ONE matcher call (time order per bus kept by the sort)
+            from busride.wire import gps_fields
+            g = [gps_fields(m.message) for m in gps]
+            bus = [m.bus for m in gps]
+            t = np.array([f.t_ns / 1e9 for f in g])
+            lat, lon = np.array([f.lat_deg for f in g]), np.array([f.lon_deg for f in g])
+            spd, hd = np.array([f.speed_mps for f in g]), np.array([f.hdop for f in g])
+            for b in sorted(set(bus)):
+                k = np.array([x == b for x in bus])
+                self.windowing.add_gps(b, t[k], spd[k], hd[k], lat[k], lon[k])
+            self.stats["messages"] += len(gps)
+            crossings = self.matcher.push(bus, t, lat, lon, speed=spd, hdop=hd)
+            if crossings:
+                self._commit(self.windowing.add_crossings(crossings))
+        for m in rest:
+            if not (getattr(m, "stream", "") == "gps" and getattr(m, "message", None) is not None):
+                self.on_message(m)
 
     def _gps(self, bus: str, t: float, lat: float, lon: float, speed: float, hdop: float) -> None:
         self.windowing.add_gps(bus, t, speed, hdop, lat, lon)
