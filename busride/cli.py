@@ -20,6 +20,8 @@ COMMAND_MODULES: list[str] = [
     "pipeline.science.cli_bri",
     "pipeline.science.cli",
     "edge.cli",
+    "edge.sim.cli",
+    "pipeline.passes.cli",
 ]
 
 
