@@ -1,0 +1,80 @@
+"""What an archive holds: buses, streams, time span, counts, gaps, quarantine by reason.
+
+Reads channel metadata (``fleet``/``bus``/``stream``, written by ingest) and the archive's own
+bookkeeping records; it does not decode wire payloads.
+"""
+
+from __future__ import annotations
+
+import os
+from collections import Counter, defaultdict
+from typing import Any, Iterable
+
+from storage.archive import records
+from storage.archive.reader import expand_paths
+from storage.archive.scan import ScanResult, has_valid_footer, scan
+
+
+def archive_info(paths: Iterable[str | os.PathLike]) -> dict[str, Any]:
+    files = expand_paths(paths)
+    streams: dict[tuple[str, str, str], dict[str, Any]] = {}
+    quarantine: Counter[str] = Counter()
+    gaps: list[dict[str, Any]] = []
+    file_rows = []
+    t_min = t_max = None
+    for path in files:
+        res = ScanResult(path)
+        complete_footer = has_valid_footer(path)
+        for sm in scan(path, res):
+            topic, m = sm.channel.topic, sm.message
+            if topic == records.QUARANTINE_TOPIC:
+                try:
+                    q = records.Quarantined.FromString(m.data)
+                    quarantine[q.reason or "unknown"] += 1
+                except Exception:
+                    quarantine["unreadable_quarantine_record"] += 1
+                continue
+            if topic == records.GAPS_TOPIC:
+                try:
+                    g = records.Gap.FromString(m.data)
+                except Exception:
+                    continue
+                gaps.append({"fleet": g.fleet, "bus": g.bus, "stream": g.stream, "first_seq": g.first_seq, "last_seq": g.last_seq,
+                             "missing": g.last_seq - g.first_seq + 1, "reason": g.reason, "t_before_ns": g.t_before_ns,
+                             "t_after_ns": g.t_after_ns, "detected_ns": g.detected_ns})
+                continue
+            meta = sm.channel.metadata
+            k = (meta.get("fleet", ""), meta.get("bus", ""), meta.get("stream", topic))
+            s = streams.get(k)
+            if s is None:
+                s = streams[k] = {"fleet": k[0], "bus": k[1], "stream": k[2], "messages": 0, "bytes": 0,
+                                  "first_seq": m.sequence, "last_seq": m.sequence, "t_first_ns": m.publish_time,
+                                  "t_last_ns": m.publish_time, "schema": sm.schema.name if sm.schema else ""}
+            s["messages"] += 1
+            s["bytes"] += len(m.data)
+            s["first_seq"] = min(s["first_seq"], m.sequence)
+            s["last_seq"] = max(s["last_seq"], m.sequence)
+            s["t_first_ns"] = min(s["t_first_ns"], m.publish_time)
+            s["t_last_ns"] = max(s["t_last_ns"], m.publish_time)
+            t_min = m.publish_time if t_min is None else min(t_min, m.publish_time)
+            t_max = m.publish_time if t_max is None else max(t_max, m.publish_time)
+        file_rows.append({"file": str(path), "bytes": res.size, "messages": res.messages, "chunks": res.chunks,
+                          "complete": complete_footer, "note": "" if complete_footer else (res.error or "open or unfinished (no footer)")})
+    gaps_by_stream: dict[tuple[str, str], int] = defaultdict(int)
+    for g in gaps:
+        gaps_by_stream[(g["bus"], g["stream"])] += g["missing"]
+    rows = sorted(streams.values(), key=lambda r: (r["fleet"], r["bus"], r["stream"]))
+    for r in rows:
+        r["gap_missing"] = gaps_by_stream.get((r["bus"], r["stream"]), 0)
+    return {
+        "files": file_rows,
+        "buses": sorted({r["bus"] for r in rows if r["bus"]}),
+        "streams": rows,
+        "messages": sum(r["messages"] for r in rows),
+        "t_first_ns": t_min,
+        "t_last_ns": t_max,
+        "span_s": (t_max - t_min) / 1e9 if t_min is not None else 0.0,
+        "gaps": sorted(gaps, key=lambda g: (g["bus"], g["stream"], g["first_seq"])),
+        "quarantined": dict(sorted(quarantine.items())),
+        "quarantined_total": sum(quarantine.values()),
+    }
