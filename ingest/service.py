@@ -1,0 +1,455 @@
+"""IngestService: Zenoh samples in; validated, deduped, archived, confirmed, handed on in order.
+
+Threads: Zenoh's callback only copies the bytes and enqueues (bounded queue, ≤ 2 ms wait); one
+worker thread owns everything else — validation, dedupe state, the ArchiveWriter, acks, the
+pipeline hand-off — so none of it needs locks and the per-stream order is the worker's order.
+
+Back-pressure: when the queue stays full the sample is *not* accepted (counted as
+``queue_full``). That is safe because nothing unconfirmed is ever deleted by the edge: the sample
+stays in the bus's spool and is re-sent after the ack timeout. Blocking Zenoh's thread instead
+would stall every other subscriber of the session (and the routers' queues behind it).
+
+Confirmation: every ``flush_interval_s`` the worker calls ``archive.flush_durable()``, then saves
+the dedupe state, then publishes one ``busride.v1.Ack`` per bus with the seq ranges that became
+durable (plus duplicates it saw again: their ack must have been lost). An ack therefore never
+names a seq that a crash could take away.
+"""
+
+from __future__ import annotations
+
+import logging
+import queue
+import threading
+import time
+from collections import Counter, defaultdict
+from dataclasses import asdict, dataclass
+from typing import Any, Callable
+
+from busride import wire
+from busride.wire.header import pack_header
+from ingest.seqset import SeqSet
+from ingest.state import IngestState, StreamState
+from ingest.validate import Limits, Rejected, check, remember
+from storage.archive import ArchiveWriter
+
+log = logging.getLogger(__name__)
+
+#: Streams handed to the pipeline (status is ingest's own business: gaps, spool fill).
+DELIVERED_STREAMS = ("accel", "gps")
+
+
+@dataclass(frozen=True)
+class GapEvent:
+    """Sequence numbers ``first_seq..last_seq`` of one stream that nothing delivered."""
+
+    fleet: str
+    bus: str
+    stream: str
+    first_seq: int
+    last_seq: int
+    reason: str  # "timeout" | "buffer_full" | "edge_<reason>"
+    detected_ns: int  # ingest clock
+    t_before_ns: int  # event time of the last message delivered before the gap (0 = unknown)
+    t_after_ns: int  # event time of the first message after it (0 = unknown)
+
+
+def topic_for(fleet: str, bus: str, stream: str) -> str:
+    """MCAP topic of a stream: the Zenoh key with a leading slash (Foxglove's topic convention)."""
+    return "/" + wire.key(fleet, bus, stream)
+
+
+def attachment_for(d: wire.Decoded) -> bytes:
+    """The attachment header as the edge sent it (resend flag aside), rebuilt for replay."""
+    return pack_header(d.stream, d.seq, d.t_ns, minor=d.minor)
+
+
+class _LogLimiter:
+    """One log line per reason at most every ``period_s``, saying how many were suppressed."""
+
+    def __init__(self, period_s: float = 5.0) -> None:
+        self.period_s = period_s
+        self._last: dict[str, float] = {}
+        self._suppressed: Counter[str] = Counter()
+
+    def warn(self, reason: str, msg: str) -> None:
+        now = time.monotonic()
+        if now - self._last.get(reason, -1e9) >= self.period_s:
+            extra = f" (+{self._suppressed[reason]} more '{reason}' since last report)" if self._suppressed[reason] else ""
+            log.warning("quarantined %s%s", msg, extra)
+            self._last[reason] = now
+            self._suppressed[reason] = 0
+        else:
+            self._suppressed[reason] += 1
+
+
+class IngestService:
+    def __init__(
+        self,
+        session: Any,
+        key_expr: str,
+        archive: ArchiveWriter,
+        *,
+        on_message: Callable[[wire.Decoded], None] | None = None,
+        on_gap: Callable[[GapEvent], None] | None = None,
+        state_dir: str | None = None,
+        clock: Callable[[], int] = time.time_ns,
+        limits: Limits = Limits(),
+        flush_interval_s: float = 0.5,
+        gap_timeout_s: float = 60.0,
+        max_buffer: int = 4096,
+        queue_size: int = 20_000,
+        advanced: bool = True,
+        ingest_id: str = "ingest",
+    ) -> None:
+        self.session = session
+        self.key_expr = key_expr
+        self.archive = archive
+        self.on_message = on_message
+        self.on_gap = on_gap
+        self.clock = clock
+        self.limits = limits
+        self.flush_interval_s = flush_interval_s
+        self.gap_timeout_ns = int(gap_timeout_s * 1e9)
+        self.max_buffer = max_buffer
+        self.advanced = advanced
+        self.ingest_id = ingest_id
+        self.counters: Counter[str] = Counter()
+        self.quarantined: Counter[str] = Counter()
+        self.gap_events: list[GapEvent] = []
+        self._queue: queue.Queue = queue.Queue(maxsize=queue_size)
+        self._queue_full = 0  # incremented on Zenoh's thread
+        self._stop = threading.Event()
+        self._worker: threading.Thread | None = None
+        self._subs: list[Any] = []
+        self._pending: dict[tuple[str, str], dict[str, SeqSet]] = defaultdict(dict)
+        self._last_flush = time.monotonic()
+        self._last_tick = time.monotonic()
+        self._logq = _LogLimiter()
+        self.state = IngestState(state_dir or (archive.directory / ".ingest-state"))
+        for rep in archive.recovered:
+            self.counters["files_recovered"] += 1
+            self.counters["messages_recovered"] += rep.messages
+        stats = self.state.load(archive.directory)
+        log.info("ingest state: %d streams from %s, %d archive files re-read (%d seqs added)", stats["streams"],
+                 self.state.path if stats["state_file"] else "no state file", stats["files_rescanned"], stats["messages_rescanned"])
+        self.counters["state_messages_rescanned"] = stats["messages_rescanned"]
+
+    # -- lifecycle -------------------------------------------------------------------------------
+
+    def start(self) -> "IngestService":
+        """Start the worker, then subscribe (so nothing arrives before someone drains the queue)."""
+        self._worker = threading.Thread(target=self._run, name="ingest-worker", daemon=True)
+        self._worker.start()
+        if self.session is not None:
+            self._subscribe()
+        return self
+
+    def _subscribe(self) -> None:
+        import zenoh
+
+        if self.advanced:
+            try:
+                import zenoh.ext as zext
+
+                sub = zext.declare_advanced_subscriber(
+                    self.session, self.key_expr, self._on_sample,
+                    history=zext.HistoryConfig(detect_late_publishers=True),
+                    recovery=zext.RecoveryConfig(periodic_queries=None, heartbeat=True),
+                    subscriber_detection=True,
+                )
+                self._subs.append(sub)
+                try:
+                    self._subs.append(sub.sample_miss_listener(self._on_miss))
+                except Exception as exc:  # optional nicety
+                    log.debug("no sample miss listener: %s", exc)
+                return
+            except Exception as exc:
+                log.warning("advanced subscriber unavailable (%s); using a plain subscriber", exc)
+        self._subs.append(self.session.declare_subscriber(self.key_expr, self._on_sample))
+
+    def stop(self, close_archive: bool = True) -> None:
+        """Unsubscribe, drain the queue, final durable flush + acks, close the archive (summary)."""
+        for s in reversed(self._subs):
+            try:
+                s.undeclare()
+            except Exception:
+                pass
+        self._subs.clear()
+        self._stop.set()
+        if self._worker is not None:
+            self._worker.join()
+            self._worker = None
+        else:
+            self._drain_queue()
+            self._flush()
+        if close_archive:
+            self.archive.close()
+            self.state.save(self._archive_mark())
+
+    def __enter__(self) -> "IngestService":
+        return self.start()
+
+    def __exit__(self, *exc: object) -> None:
+        self.stop()
+
+    def stats(self) -> dict[str, Any]:
+        c = dict(self.counters)
+        c["queue_full"] = self._queue_full
+        c["queued"] = self._queue.qsize()
+        return {"counters": c, "quarantined": dict(self.quarantined), "gaps": len(self.gap_events),
+                "streams": len(self.state.streams)}
+
+    # -- Zenoh thread ----------------------------------------------------------------------------
+
+    def _on_sample(self, sample: Any) -> None:
+        """Zenoh callback: copy out the bytes, enqueue, return. Never raises, never blocks long."""
+        try:
+            att = sample.attachment
+            item = (str(sample.key_expr), sample.payload.to_bytes(), None if att is None else att.to_bytes(), self.clock())
+        except Exception:
+            self.counters["sample_copy_errors"] += 1
+            return
+        try:
+            self._queue.put(item, timeout=0.002)
+        except queue.Full:
+            self._queue_full += 1
+
+    def _on_miss(self, miss: Any) -> None:
+        try:
+            self.counters["zenoh_missed"] += int(miss.nb)
+        except Exception:
+            pass
+
+    def feed(self, key: str, payload: bytes, attachment: bytes | None, receive_ns: int | None = None) -> bool:
+        """Enqueue one sample as if Zenoh had delivered it (tests, replays); False when the queue is full."""
+        try:
+            self._queue.put_nowait((key, bytes(payload), None if attachment is None else bytes(attachment),
+                                    self.clock() if receive_ns is None else receive_ns))
+            return True
+        except queue.Full:
+            self._queue_full += 1
+            return False
+
+    # -- worker ----------------------------------------------------------------------------------
+
+    def _run(self) -> None:
+        while not self._stop.is_set():
+            try:
+                item = self._queue.get(timeout=0.05)
+            except queue.Empty:
+                item = None
+            if item is not None:
+                self.handle(*item)
+                for _ in range(2000):  # drain a batch before looking at the clocks again
+                    try:
+                        self.handle(*self._queue.get_nowait())
+                    except queue.Empty:
+                        break
+            self._periodic()
+        self._drain_queue()
+        self._tick(force=False)
+        self._flush()
+
+    def _drain_queue(self) -> None:
+        while True:
+            try:
+                self.handle(*self._queue.get_nowait())
+            except queue.Empty:
+                return
+
+    def _periodic(self) -> None:
+        now = time.monotonic()
+        if now - self._last_tick >= 0.2:
+            self._last_tick = now
+            self._tick()
+        if now - self._last_flush >= self.flush_interval_s:
+            self._last_flush = now
+            self._flush()
+
+    def handle(self, key: str, payload: bytes, attachment: bytes | None, receive_ns: int) -> str:
+        """Process one sample (worker thread). Returns what happened: accepted/duplicate/late/quarantined/ignored."""
+        try:
+            return self._handle(key, payload, attachment, receive_ns)
+        except Exception as exc:  # never crash on input: keep the bytes, count, log
+            log.exception("internal error on %s", key)
+            try:
+                self._quarantine(key, payload, attachment, receive_ns, Rejected("internal_error", f"{type(exc).__name__}: {exc}"))
+            except Exception:
+                self.counters["internal_error_unarchived"] += 1
+            return "quarantined"
+
+    def _handle(self, key: str, payload: bytes, attachment: bytes | None, receive_ns: int) -> str:
+        self.counters["received"] += 1
+        if key.endswith("/" + wire.ACK_STREAM):
+            self.counters["ignored_acks"] += 1  # our own confirmations (and other shards')
+            return "ignored"
+        hist = None
+        try:
+            fleet, bus, stream = wire.parse_key(key)
+            st: StreamState | None = self.state.streams.get((fleet, bus, stream))
+            hist = st.history if st is not None else None
+        except ValueError:
+            st = None
+        try:
+            d = check(key, payload, attachment, receive_ns, self.limits, hist)
+        except Rejected as rej:
+            self._quarantine(key, payload, attachment, receive_ns, rej)
+            return "quarantined"
+        st = self.state.get(d.fleet, d.bus, d.stream)
+        pend = self._pending[(d.fleet, d.bus)].setdefault(d.stream, SeqSet())
+        if d.seq in st.seen:
+            self.counters["duplicate"] += 1
+            pend.add(d.seq)  # the edge re-sent it: our ack was lost or late; confirm again
+            return "duplicate"
+        schema_name, schema_enc, schema_data = wire.schema_for(d.stream)
+        self.archive.write(topic_for(d.fleet, d.bus, d.stream), schema_name, schema_enc, schema_data, "protobuf", d.payload,
+                           d.seq, d.t_ns, receive_ns, {"fleet": d.fleet, "bus": d.bus, "stream": d.stream, "wire": "v1"})
+        st.seen.add(d.seq)
+        pend.add(d.seq)
+        remember(st.history, d)
+        self.counters[f"archived_{d.stream}"] += 1
+        if d.resend:
+            self.counters["resent_accepted"] += 1
+        if d.stream == "status":
+            self._edge_gaps(d, receive_ns)
+            return "accepted"
+        return self._order(st, d, receive_ns)
+
+    # -- ordering and gaps -----------------------------------------------------------------------
+
+    def _order(self, st: StreamState, d: wire.Decoded, now_ns: int) -> str:
+        if st.next is None:
+            st.next = d.seq
+        if d.seq == st.next:
+            self._deliver(st, d)
+            self._drain(st, now_ns)
+            return "accepted"
+        if d.seq > st.next:
+            st.buffer[d.seq] = d
+            if st.hole_since_ns is None:
+                st.hole_since_ns = now_ns
+            self.counters["reordered_held"] += 1
+            if len(st.buffer) > self.max_buffer:
+                self._declare_gap(st, now_ns, "buffer_full")
+            return "accepted"
+        # below next: its place in the live order has passed (declared a gap, or before this
+        # stream's first message). Archived (replay has it), counted, not handed on out of order.
+        self.counters["late_after_gap" if d.seq in st.gaps else "late"] += 1
+        log.info("late %s seq %d (next is %d): archived, not delivered live", d.key, d.seq, st.next)
+        return "late"
+
+    def _deliver(self, st: StreamState, d: wire.Decoded) -> None:
+        st.next = d.seq + 1
+        st.last_delivered_t_ns = d.t_ns
+        if self.on_message is None or d.stream not in DELIVERED_STREAMS:
+            return
+        try:
+            self.on_message(d)
+        except Exception:
+            self.counters["on_message_errors"] += 1
+            log.exception("on_message failed on %s seq %d", d.key, d.seq)
+
+    def _drain(self, st: StreamState, now_ns: int) -> None:
+        while True:
+            st.advance_over_known()
+            d = st.buffer.pop(st.next, None)
+            if d is None:
+                break
+            self._deliver(st, d)
+        st.hole_since_ns = now_ns if st.buffer else None
+
+    def _declare_gap(self, st: StreamState, now_ns: int, reason: str) -> None:
+        """Give up on the hole at ``next``: record it, hand on what waits behind it."""
+        if not st.buffer or st.next is None:
+            return
+        first_after = min(st.buffer)
+        t_after = st.buffer[first_after].t_ns
+        for a, b in st.seen.union(st.gaps).missing_within(st.next, first_after - 1):
+            self._record_gap(st, a, b, reason, now_ns, st.last_delivered_t_ns, t_after)
+        st.next = first_after
+        self._drain(st, now_ns)
+
+    def _record_gap(self, st: StreamState, a: int, b: int, reason: str, now_ns: int, t_before: int, t_after: int) -> None:
+        ev = GapEvent(st.fleet, st.bus, st.stream, a, b, reason, now_ns, t_before, t_after)
+        self.archive.write_gap(st.fleet, st.bus, st.stream, a, b, reason, now_ns, t_before, t_after)
+        st.gaps.add_range(a, b)
+        self.gap_events.append(ev)
+        self.counters["gaps"] += 1
+        self.counters["gap_seqs"] += b - a + 1
+        self._pending[(st.fleet, st.bus)].setdefault(st.stream, SeqSet())
+        log.warning("gap %s seq %d..%d (%d missing, %s)", st.id, a, b, b - a + 1, reason)
+        if self.on_gap is not None:
+            try:
+                self.on_gap(ev)
+            except Exception:
+                self.counters["on_gap_errors"] += 1
+                log.exception("on_gap failed")
+
+    def _edge_gaps(self, d: wire.Decoded, now_ns: int) -> None:
+        """The edge says it discarded seqs (spool full): record them once, stop waiting for them."""
+        for g in d.message.gaps:
+            st = self.state.get(d.fleet, d.bus, g.stream)
+            missing = st.seen.union(st.gaps).missing_within(g.first, g.last)
+            for a, b in missing:
+                self._record_gap(st, a, b, f"edge_{g.reason or 'reported'}", now_ns, g.t_first_ns, g.t_last_ns)
+            self._pending[(d.fleet, d.bus)].setdefault(g.stream, SeqSet())
+            if missing and st.next is not None:
+                self._drain(st, now_ns)
+
+    def _tick(self, force: bool = False) -> None:
+        now = self.clock()
+        for st in self.state.streams.values():
+            if st.buffer and st.hole_since_ns is not None and (force or now - st.hole_since_ns >= self.gap_timeout_ns):
+                self._declare_gap(st, now, "timeout")
+        self.archive.maybe_rotate()
+
+    def declare_open_gaps(self) -> None:
+        """Give up on every open hole now (end of a replay or a shutdown that wants a final answer)."""
+        self._tick(force=True)
+
+    # -- quarantine ------------------------------------------------------------------------------
+
+    def _quarantine(self, key: str, payload: bytes, attachment: bytes | None, receive_ns: int, rej: Rejected) -> None:
+        self.archive.write_quarantine(key, rej.reason, rej.detail, payload, attachment, receive_ns)
+        self.quarantined[rej.reason] += 1
+        self.counters["quarantined"] += 1
+        self._logq.warn(rej.reason, f"{key!r} ({len(payload)} bytes): {rej.reason}: {rej.detail}")
+
+    # -- durability and acks ---------------------------------------------------------------------
+
+    def _archive_mark(self) -> str | None:
+        if self.archive.current_path is not None:
+            return self.archive.current_path.name
+        if self.archive.files:
+            return self.archive.files[-1].name
+        return self.state.archive_mark
+
+    def flush(self) -> None:
+        """Make everything so far durable and confirm it (worker thread, or after stop)."""
+        self._flush()
+
+    def _flush(self) -> None:
+        if self.archive.written == self.archive.durable and not self._pending:
+            return
+        self.archive.flush_durable()
+        self.state.save(self._archive_mark())
+        self.counters["flushes"] += 1
+        pending, self._pending = self._pending, defaultdict(dict)
+        now = self.clock()
+        for (fleet, bus), per_stream in pending.items():
+            infos = {}
+            for stream, seqs in per_stream.items():
+                st = self.state.get(fleet, bus, stream)
+                infos[stream] = wire.StreamAckInfo(tuple(seqs.ranges()), max(0, st.seen.union(st.gaps).prefix_end(1)))
+            self._send_ack(fleet, bus, infos, now)
+
+    def _send_ack(self, fleet: str, bus: str, infos: dict, now_ns: int) -> None:
+        payload = wire.encode_ack(bus, infos, ingest_id=self.ingest_id, t_ns=now_ns)
+        self.counters["acks_sent"] += 1
+        if self.session is None:
+            return
+        try:
+            self.session.put(wire.ack_key(fleet, bus), payload, attachment=wire.ack_attachment(now_ns))
+        except Exception as exc:
+            self.counters["ack_errors"] += 1
+            log.warning("ack to %s/%s failed: %s", fleet, bus, exc)
