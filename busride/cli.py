@@ -17,6 +17,8 @@ from busride.errors import UserError
 
 # Order here is the order in `busride --help`.
 COMMAND_MODULES: list[str] = [
+    "ingest.cli",
+    "storage.archive.cli",
 ]
 
 
