@@ -96,7 +96,8 @@ def _check_accel(d: wire.Decoded, limits: Limits) -> None:
     if not math.isfinite(rate) or not (limits.min_rate_hz <= rate <= limits.max_rate_hz):
         raise Rejected("bad_rate", f"{d.key} seq {d.seq}: rate_hz {rate!r} outside [{limits.min_rate_hz}, {limits.max_rate_hz}]")
     n = len(m.samples)
-    if n == 0 or n > limits.max_block_samples or m.n != n or n / rate > limits.max_block_s:
+    # n == 0 means 'field absent' (proto3 default; an older minor may not send it): only check when set
+    if n == 0 or n > limits.max_block_samples or (m.n and m.n != n) or n / rate > limits.max_block_s:
         raise Rejected("bad_block_length", f"{d.key} seq {d.seq}: {n} samples (n field {m.n}) at {rate:g} Hz "
                                            f"(limits 1..{limits.max_block_samples}, {limits.max_block_s:g} s)")
     x = np.asarray(m.samples, dtype=np.float32)
