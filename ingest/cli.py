@@ -141,6 +141,7 @@ def _register_replay(subparsers) -> None:
                    help="streams to replay (default: accel gps)")
     p.add_argument("--format", choices=("text", "jsonl"), default="text", help="listing format when not publishing (default text)")
     p.add_argument("--wait-s", type=float, default=1.0, help="with --publish: seconds to wait for subscribers before sending (default 1)")
+    p.add_argument("--linger-s", type=float, default=1.0, help="with --publish: seconds to keep the session open after the last put (default 1)")
     p.set_defaults(func=_cmd_replay)
 
 
@@ -165,6 +166,7 @@ def _cmd_replay(args: argparse.Namespace) -> int:
         try:
             time.sleep(max(0.0, args.wait_s))
             n = publish_replay(session, files, f, speed=None if args.asap else args.speed, progress=sys.stderr.isatty())
+            time.sleep(max(0.0, args.linger_s))  # closing a session drops what is still queued for the link
         finally:
             session.close()
         print(f"busride replay: published {n} messages", file=sys.stderr)

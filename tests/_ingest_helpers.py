@@ -63,12 +63,27 @@ def _wait_line(proc: subprocess.Popen, needle: str, timeout: float, stream: str 
     return lines
 
 
+def start_router(endpoint: str) -> subprocess.Popen:
+    """``busride router`` (edge) as a process; falls back to a bare zenoh router script if absent."""
+    have_router = (ROOT / "edge" / "router.py").exists()
+    args = [sys.executable, "-m", "busride", "-q", "router", "--listen", endpoint] if have_router else [sys.executable, "-c", ROUTER_SCRIPT, endpoint]
+    deadline = time.monotonic() + 20
+    while True:  # a port may linger for a moment after a kill
+        proc = subprocess.Popen(args, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=env())
+        try:
+            _wait_line(proc, "listening" if have_router else "router up", 10)
+            return proc
+        except AssertionError:
+            stop(proc, signal.SIGKILL)
+            if time.monotonic() > deadline:
+                raise
+            time.sleep(0.3)
+
+
 @contextmanager
 def router(endpoint: str):
-    proc = subprocess.Popen([sys.executable, "-c", ROUTER_SCRIPT, endpoint], stdout=subprocess.PIPE, stderr=subprocess.PIPE,
-                            text=True, env=env())
+    proc = start_router(endpoint)
     try:
-        _wait_line(proc, "router up", 30)
         yield proc
     finally:
         stop(proc)
@@ -201,3 +216,14 @@ def wait_for(pred, timeout: float = 20.0, step: float = 0.05) -> bool:
             return True
         time.sleep(step)
     return pred()
+
+
+def wait_acked(fleet: Fleet, session, total: int, timeout: float = 30.0, resend_s: float = 2.0) -> bool:
+    """Wait until ``total`` messages are confirmed, re-sending what stays unconfirmed every
+    ``resend_s`` (what the edge spool does: a lost ack costs a re-send, never data)."""
+    end = time.monotonic() + timeout
+    while time.monotonic() < end:
+        if wait_for(lambda: fleet.acked_count() >= total, timeout=resend_s):
+            return True
+        put_all(session, fleet.unacked())
+    return fleet.acked_count() >= total

@@ -14,7 +14,7 @@ from collections import Counter
 import numpy as np
 import pytest
 
-from _ingest_helpers import Fleet, Ingest, client, env, put_all, router, wait_for
+from _ingest_helpers import Fleet, Ingest, client, env, put_all, router, wait_acked, wait_for
 from busride import wire
 from conftest import free_tcp_port, run_cli
 from ingest.replay import iter_replay
@@ -48,13 +48,13 @@ def test_fleet_through_router_archived_once_and_replayed_identically(net, tmp_pa
         order = msgs[:]
         order[10], order[11] = order[11], order[10]
         put_all(s, order + msgs[:15])
-        assert wait_for(lambda: fleet.acked_count() == 120), fleet.acked_count()
+        assert wait_acked(fleet, s, 120), fleet.acked_count()
         ack_sub.undeclare()
     finally:
         s.close()
         assert ing.terminate() == 0, "".join(ing.err)
     stats = ing.stats()
-    assert stats["counters"]["duplicate"] == 15
+    assert stats["counters"]["duplicate"] >= 15
     assert stats["quarantined"] == {}
     files = sorted(arch.glob("*.mcap"))
     assert files and all(has_valid_footer(f) for f in files)
@@ -74,7 +74,7 @@ def test_fleet_through_router_archived_once_and_replayed_identically(net, tmp_pa
         r = run_cli("replay", str(arch), "--publish", "--connect", net, "--asap", "--wait-s", "0.5", timeout=60)
         assert r.returncode == 0, r.stderr
         assert "published 120 messages" in r.stderr
-        assert wait_for(lambda: sum(1 for _ in ArchiveReader([arch2])) == 120, timeout=20)
+        assert wait_for(lambda: sum(1 for _ in ArchiveReader([arch2])) == 120, timeout=30), (sum(1 for _ in ArchiveReader([arch2])), r.stderr)
     finally:
         assert ing2.terminate() == 0
     second = [(d.key, d.seq, d.payload) for d in iter_replay([arch2])]
@@ -117,7 +117,7 @@ def test_sigkill_mid_write_then_restart_recovers_and_dedupes(net, tmp_path):
         some_acked = [fleet.sent[(b, st, q)] for (b, st), qs in sorted(acked_at_kill.items()) for q in sorted(qs)[:5]]
         put_all(s, resend + some_acked)
         total = len(fleet.sent)
-        assert wait_for(lambda: fleet.acked_count() == total, timeout=30), (fleet.acked_count(), total)
+        assert wait_acked(fleet, s, total), (fleet.acked_count(), total)
     finally:
         stop.set()
         t.join()
@@ -177,7 +177,7 @@ def test_hostile_input_over_zenoh_quarantined_good_traffic_unaffected(net, tmp_p
                 s.put(key, payload)
             else:
                 s.put(key, payload, attachment=att)
-        assert wait_for(lambda: fleet.acked_count() == len(good))
+        assert wait_acked(fleet, s, len(good))
         expected = Counter(r for *_, r in bad if r)
         assert wait_for(lambda: sum(1 for _ in ArchiveReader([arch], include_quarantine=True, streams=["none"])) == sum(expected.values()))
         ack_sub.undeclare()
@@ -206,3 +206,62 @@ def test_ingest_cli_errors_are_one_line(cli, tmp_path):
     assert r.returncode == 2 and "missing.mcap" in r.stderr
     r = cli("replay", str(tmp_path), "--from", "yesterday")
     assert r.returncode == 2
+
+
+def test_real_edge_publisher_through_router_and_ingest_outages_and_spool_drain(tmp_path):
+    """The edge's FleetPublisher (spool, go-back-N resend, acks) -> router -> ingest: the ingest goes
+    away (SIGKILL) and the router restarts while buses keep recording; after the spool drains, the
+    archive holds every block exactly once, contiguous, and the edge has nothing left unconfirmed."""
+    from _ingest_helpers import start_router, stop as stop_proc
+    from edge.publisher import FleetPublisher
+    from edge.sources.base import AccelChunk, GpsFix
+
+    ep = f"tcp/127.0.0.1:{free_tcp_port()}"
+    arch = tmp_path / "archive"
+    rt = start_router(ep)
+    ing = Ingest(ep, arch)
+    pub = FleetPublisher([ep], "t", tmp_path / "spool", block_s=0.5, ack_timeout_s=1.0, ack_timeout_max_s=2.0, status_period_s=1.0)
+    rng = np.random.default_rng(3)
+    t0 = time.time_ns() - 600 * 10**9
+    buses = ["e1", "e2"]
+    sent_samples = Counter()
+
+    def record(sec0: int, n_s: int):
+        recs = []
+        for s in range(sec0, sec0 + n_s):
+            for b in buses:
+                x = (0.2 * rng.standard_normal(750)).astype(np.float32)
+                recs.append(AccelChunk(b, t0 + s * 10**9, 750.0, x))
+                recs.append(GpsFix(b, t0 + s * 10**9, 1.3 + s * 1e-5, 103.8, speed_mps=5.0, hdop=1.0))
+                sent_samples[b] += 750
+        pub.publish_batch(recs)
+
+    try:
+        record(0, 6)
+        assert pub.wait_confirmed(30)
+        ing.kill()  # fleet side gone: buses keep recording into their spools
+        record(6, 6)
+        time.sleep(1.0)
+        stop_proc(rt, signal.SIGKILL)  # and the router restarts too
+        record(12, 4)
+        rt = start_router(ep)
+        ing = Ingest(ep, arch)
+        record(16, 4)
+        assert pub.wait_confirmed(60), pub.stats()
+    finally:
+        pub.close()
+        ing.terminate()
+        stop_proc(rt)
+    stats = ing.stats()
+    assert stats["counters"]["resent_accepted"] > 0  # the spool drain re-sent what was not confirmed
+    assert all(has_valid_footer(f) for f in arch.glob("*.mcap"))
+    counts = _archived(arch)
+    assert set(counts.values()) == {1}
+    for b in buses:
+        for stream in ("accel", "gps"):
+            seqs = sorted(q for (bb, s, q) in counts if bb == b and s == stream)
+            assert seqs == list(range(1, len(seqs) + 1)), (b, stream, seqs[:5], len(seqs))
+        got = sum(len(wire.accel_samples(d.message)) for d in iter_replay([arch], ) if d.bus == b and d.stream == "accel")
+        assert got == sent_samples[b]
+    info = json.loads(run_cli("archive", "info", str(arch), "--format", "json").stdout)
+    assert info["gaps"] == [] and info["quarantined_total"] == 0
