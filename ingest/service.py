@@ -147,7 +147,6 @@ class IngestService:
     def _subscribe(self) -> None:
         import zenoh
 
-        self._zenoh = zenoh
         if self.advanced:
             try:
                 import zenoh.ext as zext
@@ -449,11 +448,13 @@ class IngestService:
         self.counters["acks_sent"] += 1
         if self.session is None:
             return
+        import zenoh
+
         try:
             # BLOCK: an ack must not be dropped by a full queue (it is tiny; the link to our router
             # is ours alone). A lost ack still costs only a re-send + duplicate, never data.
             self.session.put(wire.ack_key(fleet, bus), payload, attachment=wire.ack_attachment(now_ns),
-                             congestion_control=self._zenoh.CongestionControl.BLOCK)
+                             congestion_control=zenoh.CongestionControl.BLOCK)
         except Exception as exc:
             self.counters["ack_errors"] += 1
             log.warning("ack to %s/%s failed: %s", fleet, bus, exc)

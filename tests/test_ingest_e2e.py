@@ -37,7 +37,7 @@ def net(tmp_path):
 
 def test_fleet_through_router_archived_once_and_replayed_identically(net, tmp_path):
     arch = tmp_path / "archive"
-    ing = Ingest(net, arch)
+    ing = Ingest(net, arch, extra=("--rotate-mb", "0.03"))  # ~3 KB a block: several files
     fleet = Fleet(buses=3)
     s = client(net)
     try:
@@ -57,7 +57,7 @@ def test_fleet_through_router_archived_once_and_replayed_identically(net, tmp_pa
     assert stats["counters"]["duplicate"] >= 15
     assert stats["quarantined"] == {}
     files = sorted(arch.glob("*.mcap"))
-    assert files and all(has_valid_footer(f) for f in files)
+    assert len(files) >= 3 and all(has_valid_footer(f) for f in files)  # rotated, and every file finished on SIGTERM
     counts = _archived(arch)
     assert len(counts) == 120 and set(counts.values()) == {1}
     # the archived bytes are the sent bytes, unchanged

@@ -47,9 +47,17 @@ def test_dedupe_reorder_and_in_order_delivery(tmp_path):
     svc, got, gaps = make(tmp_path, clock)
     r = feed(svc, clock, [1, 2, 4, 3, 3, 2, 6, 5, 7])
     assert r.count("duplicate") == 2
-    assert [d.seq for d in got] == [1, 2, 3, 4, 5, 6, 7] and not gaps
+    feed(svc, clock, [1, 3, 2], stream="gps")
+    assert [d.seq for d in got if d.stream == "accel"] == [1, 2, 3, 4, 5, 6, 7] and not gaps
     svc.stop()
-    assert sorted(m.sequence for m in ArchiveReader([tmp_path / "arch"])) == list(range(1, 8))
+    assert sorted(m.sequence for m in ArchiveReader([tmp_path / "arch"], streams=["accel"])) == list(range(1, 8))
+    # the in-process replay hands the pipeline the same messages, per stream in the same order
+    from ingest.replay import iter_replay
+
+    replayed = list(iter_replay([tmp_path / "arch"]))
+    for stream in ("accel", "gps"):
+        live = [(d.seq, d.payload) for d in got if d.stream == stream]
+        assert [(d.seq, d.payload) for d in replayed if d.stream == stream] == live
 
 
 def test_gap_declared_after_timeout_then_late_data_is_archived_not_delivered(tmp_path):
@@ -70,6 +78,11 @@ def test_gap_declared_after_timeout_then_late_data_is_archived_not_delivered(tmp
     assert sorted(m.sequence for m in arch if m.stream == "accel") == [1, 2, 3, 5, 6]  # archived: replay has it
     assert sum(1 for m in arch if m.topic == "/busride/gaps") == 1
     assert svc.counters["late_after_gap"] == 1
+    from storage.archive.info import archive_info
+
+    info = archive_info([tmp_path / "arch"])
+    assert [(g["bus"], g["first_seq"], g["last_seq"], g["reason"]) for g in info["gaps"]] == [("b1", 3, 4, "timeout")]
+    assert info["streams"][0]["gap_missing"] == 2
 
 
 def test_edge_reported_gap_releases_waiting_data_and_is_acked(tmp_path):
