@@ -37,7 +37,7 @@ def net(tmp_path):
 
 def test_fleet_through_router_archived_once_and_replayed_identically(net, tmp_path):
     arch = tmp_path / "archive"
-    ing = Ingest(net, arch, extra=("--rotate-mb", "0.03"))  # ~3 KB a block: several files
+    ing = Ingest(net, arch, extra=("--rotate-mb", "0.03", "--chunk-kib", "16"))  # ~3 KB a block: several files
     fleet = Fleet(buses=3)
     s = client(net)
     try:
