@@ -209,9 +209,10 @@ def test_ingest_cli_errors_are_one_line(cli, tmp_path):
 
 
 def test_real_edge_publisher_through_router_and_ingest_outages_and_spool_drain(tmp_path):
-    """The edge's FleetPublisher (spool, go-back-N resend, acks) -> router -> ingest: the ingest goes
-    away (SIGKILL) and the router restarts while buses keep recording; after the spool drains, the
-    archive holds every block exactly once, contiguous, and the edge has nothing left unconfirmed."""
+    """The edge's FleetPublisher (spool, go-back-N resend, acks) -> router -> ingest: the router is
+    SIGKILLed and restarted, then ingest is SIGKILLed and restarted, while buses keep recording;
+    after the spool drains, the archive holds every block exactly once, contiguous, and the edge
+    has nothing left unconfirmed."""
     from _ingest_helpers import start_router, stop as stop_proc
     from edge.publisher import FleetPublisher
     from edge.sources.base import AccelChunk, GpsFix
@@ -239,14 +240,16 @@ def test_real_edge_publisher_through_router_and_ingest_outages_and_spool_drain(t
     try:
         record(0, 6)
         assert pub.wait_confirmed(30)
-        ing.kill()  # fleet side gone: buses keep recording into their spools
-        record(6, 6)
+        stop_proc(rt, signal.SIGKILL)  # the router dies; buses keep recording into their spools
+        record(6, 4)
+        rt = start_router(ep)  # ingest and edge reconnect on their own
+        record(10, 4)
+        assert pub.wait_confirmed(60), pub.stats()
+        ing.kill()  # now the fleet side dies (SIGKILL mid-stream) ...
+        record(14, 4)
         time.sleep(1.0)
-        stop_proc(rt, signal.SIGKILL)  # and the router restarts too
-        record(12, 4)
-        rt = start_router(ep)
-        ing = Ingest(ep, arch)
-        record(16, 4)
+        ing = Ingest(ep, arch)  # ... and comes back: recovery, dedupe state, spool drain
+        record(18, 2)
         assert pub.wait_confirmed(60), pub.stats()
     finally:
         pub.close()
