@@ -143,8 +143,8 @@ def _hostile(fleet: Fleet) -> list[tuple[str, bytes, bytes | None, str]]:
     nan = np.zeros(750, np.float32)
     nan[3] = np.nan
     return [
-        (k, good_payload[:40], good_att, "undecodable"),
-        (k, os.urandom(300), None, "undecodable"),
+        (k, good_payload[:-5], good_att, "undecodable"),  # cut inside the packed samples
+        (k, np.random.default_rng(7).bytes(300), None, "undecodable"),  # fixed bytes: deterministic reason
         (k, b"\x00" * (300 * 1024), None, "oversized"),
         (k, wire.encode_accel("bus99", 1000, now, 750.0, np.zeros(750, np.float32)), wire.attachment("accel", 1000, now), "bus_mismatch"),
         (k, wire.encode_accel("bus00", 1001, now, 750.0, nan), wire.attachment("accel", 1001, now), "non_finite"),
@@ -172,11 +172,13 @@ def test_hostile_input_over_zenoh_quarantined_good_traffic_unaffected(net, tmp_p
             if i < len(bad):
                 key, payload, att, _ = bad[i]
                 mixed.append((key, payload, att))
-        for key, payload, att in mixed:
+        import zenoh
+
+        for key, payload, att in mixed:  # BLOCK: under load Zenoh would otherwise drop (not ingest's doing)
             if att is None:
-                s.put(key, payload)
+                s.put(key, payload, congestion_control=zenoh.CongestionControl.BLOCK)
             else:
-                s.put(key, payload, attachment=att)
+                s.put(key, payload, attachment=att, congestion_control=zenoh.CongestionControl.BLOCK)
         assert wait_acked(fleet, s, len(good))
         expected = Counter(r for *_, r in bad if r)
         assert wait_for(lambda: sum(1 for _ in ArchiveReader([arch], include_quarantine=True, streams=["none"])) == sum(expected.values()))
@@ -187,7 +189,7 @@ def test_hostile_input_over_zenoh_quarantined_good_traffic_unaffected(net, tmp_p
     r = cli("archive", "info", str(arch), "--format", "json")
     assert r.returncode == 0, r.stderr
     info = json.loads(r.stdout)
-    assert info["quarantined"] == dict(expected)
+    assert info["quarantined"] == dict(expected), info["quarantined"]
     assert info["messages"] == len(good)
     # quarantine keeps the raw bytes unchanged
     from storage.archive.records import Quarantined
