@@ -45,6 +45,7 @@ def _register_ingest(subparsers) -> None:
     p.add_argument("--compression", choices=("zstd", "lz4", "none"), default="zstd", help="chunk compression (default zstd)")
     p.add_argument("--flush-s", type=float, default=0.5, help="durable flush + ack period in seconds (default 0.5)")
     p.add_argument("--gap-timeout-s", type=float, default=60.0, help="declare a seq hole a gap after this many seconds unfilled (default 60)")
+    p.add_argument("--start-hold-s", type=float, default=2.0, help="hold a never-seen stream this long to start it at its lowest seq (default 2)")
     p.add_argument("--max-past-s", type=float, default=30 * 86400.0, help="reject event times older than this vs the ingest clock (default 30 days)")
     p.add_argument("--max-future-s", type=float, default=300.0, help="reject event times further ahead than this (default 300 s)")
     p.add_argument("--plain-subscriber", action="store_true", help="use a plain Zenoh subscriber instead of the advanced one (no history/recovery)")
@@ -78,7 +79,7 @@ def _cmd_ingest(args: argparse.Namespace) -> int:
     session = open_session(args.connect, args.listen)
     limits = Limits(max_past_s=args.max_past_s, max_future_s=args.max_future_s)
     svc = IngestService(session, key_expr, archive, state_dir=args.state, limits=limits, flush_interval_s=args.flush_s,
-                        gap_timeout_s=args.gap_timeout_s, advanced=not args.plain_subscriber, ingest_id=args.ingest_id)
+                        gap_timeout_s=args.gap_timeout_s, start_hold_s=args.start_hold_s, advanced=not args.plain_subscriber, ingest_id=args.ingest_id)
     stop = threading.Event()
 
     def _signal(signum, _frame):

@@ -96,6 +96,7 @@ class IngestService:
         limits: Limits = Limits(),
         flush_interval_s: float = 0.5,
         gap_timeout_s: float = 60.0,
+        start_hold_s: float = 2.0,
         max_buffer: int = 4096,
         queue_size: int = 20_000,
         advanced: bool = True,
@@ -110,6 +111,7 @@ class IngestService:
         self.limits = limits
         self.flush_interval_s = flush_interval_s
         self.gap_timeout_ns = int(gap_timeout_s * 1e9)
+        self.start_hold_ns = int(start_hold_s * 1e9)
         self.max_buffer = max_buffer
         self.advanced = advanced
         self.ingest_id = ingest_id
@@ -181,6 +183,7 @@ class IngestService:
             self._worker = None
         else:
             self._drain_queue()
+            self._start_held()
             self._flush()
         if close_archive:
             self.archive.close()
@@ -247,7 +250,7 @@ class IngestService:
                         break
             self._periodic()
         self._drain_queue()
-        self._tick(force=False)
+        self._start_held()
         self._flush()
 
     def _drain_queue(self) -> None:
@@ -318,8 +321,16 @@ class IngestService:
     # -- ordering and gaps -----------------------------------------------------------------------
 
     def _order(self, st: StreamState, d: wire.Decoded, now_ns: int) -> str:
-        if st.next is None:
+        if st.next is None and self.start_hold_ns <= 0:
             st.next = d.seq
+        if st.next is None:
+            # A stream this ingest has never seen: where does it start? Its first arrival need not
+            # be its lowest seq (a spool drain, late-joiner history replies after live samples),
+            # so hold arrivals for start_hold_s and start at the lowest one.
+            st.buffer[d.seq] = d
+            if st.hole_since_ns is None:
+                st.hole_since_ns = now_ns
+            return "accepted"
         if d.seq == st.next:
             self._deliver(st, d)
             self._drain(st, now_ns)
@@ -399,9 +410,22 @@ class IngestService:
     def _tick(self, force: bool = False) -> None:
         now = self.clock()
         for st in self.state.streams.values():
+            if st.next is None:
+                if st.buffer and (force or now - (st.hole_since_ns or now) >= self.start_hold_ns):
+                    st.next = min(st.buffer)
+                    self._drain(st, now)
+                continue
             if st.buffer and st.hole_since_ns is not None and (force or now - st.hole_since_ns >= self.gap_timeout_ns):
                 self._declare_gap(st, now, "timeout")
         self.archive.maybe_rotate()
+
+    def _start_held(self) -> None:
+        """Hand on what new streams hold (shutdown: nothing more will arrive before them)."""
+        now = self.clock()
+        for st in self.state.streams.values():
+            if st.next is None and st.buffer:
+                st.next = min(st.buffer)
+                self._drain(st, now)
 
     def declare_open_gaps(self) -> None:
         """Give up on every open hole now (end of a replay or a shutdown that wants a final answer)."""

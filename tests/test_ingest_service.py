@@ -32,6 +32,7 @@ def msg(bus: str, seq: int, stream: str = "accel"):
 
 
 def make(tmp_path, clock, **kw):
+    kw.setdefault("start_hold_s", 0.0)  # start a new stream at its first arrival (tested separately)
     got, gaps = [], []
     svc = IngestService(None, "busride/v1/f/**", ArchiveWriter(tmp_path / "arch", chunk_size=4096), on_message=got.append,
                         on_gap=gaps.append, state_dir=str(tmp_path / "state"), clock=clock, **kw)
@@ -204,8 +205,25 @@ def test_pipeline_errors_do_not_stop_ingest(tmp_path):
     def boom(d):
         raise RuntimeError("pipeline bug")
 
-    svc = IngestService(None, "busride/v1/f/**", ArchiveWriter(tmp_path / "a"), on_message=boom, state_dir=str(tmp_path / "s"), clock=clock)
+    svc = IngestService(None, "busride/v1/f/**", ArchiveWriter(tmp_path / "a"), on_message=boom, state_dir=str(tmp_path / "s"),
+                        clock=clock, start_hold_s=0)
     assert feed(svc, clock, [1, 2]) == ["accepted", "accepted"]
     assert svc.counters["on_message_errors"] == 2
     svc.stop()
     assert sum(1 for _ in ArchiveReader([tmp_path / "a"])) == 2
+
+
+def test_new_stream_starts_at_its_lowest_seq_after_the_start_hold(tmp_path):
+    """Spool drains and late-joiner history can arrive after live samples: hold a new stream briefly."""
+    clock = Clock()
+    svc, got, gaps = make(tmp_path, clock, start_hold_s=2.0)
+    feed(svc, clock, [40, 41])  # live samples first ...
+    feed(svc, clock, [37, 38, 39])  # ... then the history / spool
+    svc._tick()
+    assert got == []
+    clock.t += 2 * 10**9
+    svc._tick()
+    assert [d.seq for d in got] == [37, 38, 39, 40, 41] and not gaps
+    feed(svc, clock, [36])  # below where the stream started: archived, not delivered
+    assert svc.counters["late"] == 1
+    svc.stop()
