@@ -20,7 +20,7 @@ from typing import Any, Callable, Iterable, Iterator, Sequence
 from busride import wire
 from ingest.service import DELIVERED_STREAMS, GapEvent, attachment_for
 from storage.archive import ArchiveReader
-from storage.archive.records import Gap
+from storage.archive.records import GAPS_TOPIC, Gap
 
 log = logging.getLogger(__name__)
 
@@ -38,9 +38,22 @@ def _reader(paths, filters: ReplayFilter, gaps: bool = False) -> ArchiveReader:
                          streams=filters.streams, include_gaps=gaps)
 
 
-def iter_replay(paths: Iterable[str], filters: ReplayFilter = ReplayFilter(), *, on_error: Callable[[Exception], None] | None = None) -> Iterator[wire.Decoded]:
-    """Archived messages as `Decoded`, in event-time order (what live ingest gives ``on_message``)."""
-    for am in _reader(paths, filters):
+def iter_replay(paths: Iterable[str], filters: ReplayFilter = ReplayFilter(), *, with_gaps: bool = False,
+                on_error: Callable[[Exception], None] | None = None) -> Iterator[wire.Decoded | GapEvent]:
+    """Archived messages as `Decoded`, in event-time order (what live ingest gives ``on_message``).
+
+    ``with_gaps``: also yield the recorded `GapEvent`s at their place in event time (right after the
+    last message before the gap), for a pipeline that resets state on gaps (``on_gap``).
+    """
+    for am in _reader(paths, filters, gaps=with_gaps):
+        if am.topic == GAPS_TOPIC:
+            g = Gap.FromString(am.payload)
+            if filters.buses and g.bus not in filters.buses:
+                continue
+            if filters.streams and g.stream not in filters.streams and filters.streams != ("__no_data_stream__",):
+                continue
+            yield GapEvent(g.fleet, g.bus, g.stream, g.first_seq, g.last_seq, g.reason, g.detected_ns, g.t_before_ns, g.t_after_ns)
+            continue
         key = am.topic.lstrip("/")
         try:
             yield wire.decode(key, am.payload, None)
@@ -52,12 +65,10 @@ def iter_replay(paths: Iterable[str], filters: ReplayFilter = ReplayFilter(), *,
 
 def iter_gaps(paths: Iterable[str], filters: ReplayFilter = ReplayFilter()) -> Iterator[GapEvent]:
     """The gap events ingest recorded, in event-time order."""
-    r = ArchiveReader(paths, from_ns=filters.from_ns, to_ns=filters.to_ns, streams=["__none__"], include_gaps=True)
-    for am in r:
-        g = Gap.FromString(am.payload)
-        if filters.buses and g.bus not in filters.buses:
-            continue
-        yield GapEvent(g.fleet, g.bus, g.stream, g.first_seq, g.last_seq, g.reason, g.detected_ns, g.t_before_ns, g.t_after_ns)
+    only_gaps = ReplayFilter(filters.from_ns, filters.to_ns, filters.buses, ("__no_data_stream__",))
+    for ev in iter_replay(paths, only_gaps, with_gaps=True):
+        if isinstance(ev, GapEvent) and (not filters.streams or ev.stream in filters.streams):
+            yield ev
 
 
 def publish_replay(session: Any, paths: Iterable[str], filters: ReplayFilter = ReplayFilter(), *, speed: float | None = 1.0,

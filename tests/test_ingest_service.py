@@ -84,6 +84,13 @@ def test_gap_declared_after_timeout_then_late_data_is_archived_not_delivered(tmp
     info = archive_info([tmp_path / "arch"])
     assert [(g["bus"], g["first_seq"], g["last_seq"], g["reason"]) for g in info["gaps"]] == [("b1", 3, 4, "timeout")]
     assert info["streams"][0]["gap_missing"] == 2
+    from ingest.replay import iter_gaps, iter_replay
+    from ingest.service import GapEvent
+
+    assert [(g.first_seq, g.last_seq) for g in iter_gaps([tmp_path / "arch"])] == [(3, 4)]
+    events = list(iter_replay([tmp_path / "arch"], with_gaps=True))
+    kinds = [e.seq if not isinstance(e, GapEvent) else "gap" for e in events]
+    assert kinds == [1, 2, "gap", 3, 5, 6]  # replay: event-time order, the late seq 3 in its place
 
 
 def test_edge_reported_gap_releases_waiting_data_and_is_acked(tmp_path):

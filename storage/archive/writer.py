@@ -162,10 +162,11 @@ class ArchiveWriter:
 
     def write_gap(self, fleet: str, bus: str, stream: str, first_seq: int, last_seq: int, reason: str,
                   detected_ns: int, t_before_ns: int = 0, t_after_ns: int = 0) -> int:
-        """Record sequence numbers that nothing recovered (publish_time = event time before the gap)."""
+        """Record sequence numbers that nothing recovered (publish_time = 1 ns after the event time before the gap)."""
         rec = records.Gap(fleet=fleet, bus=bus, stream=stream, first_seq=int(first_seq), last_seq=int(last_seq), reason=reason,
                           detected_ns=int(detected_ns), t_before_ns=int(t_before_ns), t_after_ns=int(t_after_ns))
-        publish = int(t_before_ns) if t_before_ns else int(detected_ns)
+        # publish_time just after the last message before the gap: event-time order puts it there
+        publish = int(t_before_ns) + 1 if t_before_ns else int(detected_ns)
         return self.write(
             records.GAPS_TOPIC, records.GAP_SCHEMA, "protobuf", records.schema_data(), "protobuf",
             rec.SerializeToString(), 0, publish, int(detected_ns), {"kind": "gaps"},
