@@ -59,7 +59,7 @@ def _cmd_ingest(args: argparse.Namespace) -> int:
     from ingest.service import IngestService
     from ingest.validate import Limits
     from ingest.zconf import open_session
-    from storage.archive import ArchiveWriter
+    from storage.archive import ArchiveBusy, ArchiveWriter
 
     try:
         wire.check_chunk(args.fleet, "fleet")
@@ -72,6 +72,8 @@ def _cmd_ingest(args: argparse.Namespace) -> int:
     try:
         archive = ArchiveWriter(args.archive, rotate_s=args.rotate_s, rotate_mb=args.rotate_mb, chunk_size=args.chunk_kib * 1024,
                                 compression=args.compression)
+    except ArchiveBusy as exc:
+        raise UserError(f"--archive {exc}") from None
     except OSError as exc:
         raise UserError(f"--archive {args.archive}: {exc.strerror or exc}") from None
     for rep in archive.recovered:

@@ -258,3 +258,13 @@ def test_archive_info_cli_on_bad_paths(cli, tmp_path):
     (tmp_path / "junk.mcap").write_bytes(b"not an mcap at all")
     r = cli("archive", "info", str(tmp_path))
     assert r.returncode == 0 and "junk.mcap" in r.stdout  # reported as unfinished/damaged, not a crash
+
+
+def test_one_writer_per_directory(tmp_path):
+    from storage.archive import ArchiveBusy
+
+    w = ArchiveWriter(tmp_path)
+    with pytest.raises(ArchiveBusy, match="in use"):
+        ArchiveWriter(tmp_path)
+    w.close()
+    ArchiveWriter(tmp_path).close()  # free again after close

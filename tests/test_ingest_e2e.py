@@ -204,6 +204,14 @@ def test_ingest_cli_errors_are_one_line(cli, tmp_path):
     assert r.returncode == 2 and "endpoint 'nonsense'" in r.stderr and "Traceback" not in r.stderr
     r = cli("ingest", "--connect", "tcp/127.0.0.1:1", "--fleet", "a/b", "--archive", str(tmp_path / "a"))
     assert r.returncode == 2 and "--fleet" in r.stderr
+    from storage.archive import ArchiveWriter
+
+    held = ArchiveWriter(tmp_path / "busy")  # another ingest has this archive
+    try:
+        r = cli("ingest", "--connect", "tcp/127.0.0.1:1", "--fleet", "t", "--archive", str(tmp_path / "busy"))
+        assert r.returncode == 2 and "in use by another writer" in r.stderr
+    finally:
+        held.close()
     r = cli("replay", str(tmp_path / "missing.mcap"))
     assert r.returncode == 2 and "missing.mcap" in r.stderr
     r = cli("replay", str(tmp_path), "--from", "yesterday")

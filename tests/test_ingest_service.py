@@ -138,7 +138,8 @@ def test_restart_after_crash_with_state_lagging_the_archive(tmp_path):
     feed(svc, clock, range(11, 21))
     svc.archive._file.writer.flush()  # the writer cut a chunk on its own; 11..20 are on disk ...
     svc.archive._file.stream.flush()
-    # ... and the process dies here (no state save, no ack, no footer). Start again:
+    # ... and the process dies here (no state save, no ack, no footer; the OS drops its lock). Start again:
+    svc.archive._release_lock()
     svc2, got2, _ = make(tmp_path, clock)
     assert svc2.counters["files_recovered"] == 1 and svc2.counters["state_messages_rescanned"] == 10
     r = feed(svc2, clock, range(11, 26))  # the edge re-sends 11..20 (unacked) and goes on

@@ -18,6 +18,6 @@ It knows MCAP, not the wire (docs/contracts.md): topics, schemas and bytes come 
 
 from storage.archive.reader import ArchivedMessage, ArchiveReader, expand_paths
 from storage.archive.recovery import RecoveryReport, recover_directory, recover_file
-from storage.archive.writer import ArchiveWriter
+from storage.archive.writer import ArchiveBusy, ArchiveWriter
 
-__all__ = ["ArchiveWriter", "ArchiveReader", "ArchivedMessage", "expand_paths", "RecoveryReport", "recover_directory", "recover_file"]
+__all__ = ["ArchiveWriter", "ArchiveBusy", "ArchiveReader", "ArchivedMessage", "expand_paths", "RecoveryReport", "recover_directory", "recover_file"]

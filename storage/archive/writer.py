@@ -13,6 +13,7 @@ The writer knows MCAP, not the wire: callers give it topic, schema, encoding and
 
 from __future__ import annotations
 
+import fcntl
 import logging
 import os
 import time
@@ -30,6 +31,11 @@ log = logging.getLogger(__name__)
 _COMPRESSION = {"zstd": CompressionType.ZSTD, "lz4": CompressionType.LZ4, "none": CompressionType.NONE}
 PROFILE = ""  # protobuf channels need no ROS profile; Foxglove reads schema encoding "protobuf"
 LIBRARY = "busride-archive/1"
+LOCK_FILE = ".archive.lock"
+
+
+class ArchiveBusy(RuntimeError):
+    """Another ArchiveWriter (process) holds the directory."""
 
 
 def fsync_dir(path: Path) -> None:
@@ -94,6 +100,13 @@ class ArchiveWriter:
         self._durable = 0  # writes known to be on disk
         self._serial = 0
         self.files: list[Path] = []  # files this writer created, in order
+        # One writer per directory: a second one would "recover" the first one's open file.
+        self._lock = open(self.directory / LOCK_FILE, "a")
+        try:
+            fcntl.flock(self._lock, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except OSError:
+            self._lock.close()
+            raise ArchiveBusy(f"{self.directory}: archive is in use by another writer (lock {LOCK_FILE})") from None
         self.recovered: list[RecoveryReport] = recover_directory(self.directory) if recover else []
 
     # -- public API ----------------------------------------------------------------------------
@@ -200,6 +213,11 @@ class ArchiveWriter:
     def close(self) -> None:
         """Write the summary and footer of the open file and fsync it (clean shutdown)."""
         self._finish()
+        self._release_lock()
+
+    def _release_lock(self) -> None:
+        if self._lock is not None and not self._lock.closed:
+            self._lock.close()  # closing the descriptor drops the flock
 
     def __enter__(self) -> "ArchiveWriter":
         return self
