@@ -278,3 +278,29 @@ def test_real_edge_publisher_through_router_and_ingest_outages_and_spool_drain(t
         assert got == sent_samples[b]
     info = json.loads(run_cli("archive", "info", str(arch), "--format", "json").stdout)
     assert info["gaps"] == [] and info["quarantined_total"] == 0
+
+
+def test_ingest_listening_as_a_peer_buses_connect_directly(tmp_path):
+    """`--listen`: no router; a bus session connects straight to ingest and gets its acks."""
+    ep = f"tcp/127.0.0.1:{free_tcp_port()}"
+    arch = tmp_path / "archive"
+    proc = subprocess.Popen([sys.executable, "-m", "busride", "ingest", "--listen", ep, "--fleet", "t", "--archive", str(arch),
+                             "--flush-s", "0.2", "--stats-s", "0"], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=env())
+    try:
+        from _ingest_helpers import _wait_line
+        _wait_line(proc, "subscribed to", 30, "stderr")
+        fleet = Fleet(buses=2, seed=5)
+        s = client(ep)
+        try:
+            sub = s.declare_subscriber(wire.ack_expr("t"), fleet.on_ack)
+            time.sleep(0.5)
+            put_all(s, fleet.messages(range(1, 6)))
+            assert wait_acked(fleet, s, 20)
+            sub.undeclare()
+        finally:
+            s.close()
+    finally:
+        proc.send_signal(signal.SIGTERM)
+        out, err = proc.communicate(timeout=30)
+    assert proc.returncode == 0, err
+    assert set(_archived(arch).values()) == {1} and len(_archived(arch)) == 20
