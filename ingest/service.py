@@ -248,7 +248,12 @@ class IngestService:
                         self.handle(*self._queue.get_nowait())
                     except queue.Empty:
                         break
-            self._periodic()
+            try:
+                self._periodic()
+            except Exception:  # e.g. disk full on fsync: nothing is acked, the edges keep their data
+                self.counters["worker_errors"] += 1
+                log.exception("durable flush / periodic work failed; retrying (nothing was confirmed)")
+                self._stop.wait(0.5)
         self._drain_queue()
         self._start_held()
         self._flush()
