@@ -13,7 +13,8 @@ Tables
 * ``gaps(...)`` — seq ranges the spool had to discard, kept until a Status carrying them is
   confirmed (`Spool.clear_gaps`).
 
-Full policy (``policy``): the spool never exceeds ``max_bytes`` of payload+attachment.
+Full policy (``policy``): data (accel/gps) never make the spool exceed ``max_bytes`` of
+payload+attachment; the one Status entry per bus always fits (it carries the gap reports).
 * ``drop_oldest`` (default): delete the oldest *data* entries (accel/gps, any bus) until the new one
   fits. Recent data is kept because a bus that has been out of coverage for days is more useful
   with its latest hours than its first ones, and the source (a real-time sensor) cannot wait.
@@ -36,6 +37,7 @@ import logging
 import sqlite3
 import threading
 import time
+from contextlib import contextmanager
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Iterable, Sequence
@@ -89,6 +91,7 @@ class Entry:
     key: str
     payload: bytes
     attachment: bytes
+    sent_at: float  # 0: never sent
 
 
 @dataclass(frozen=True)
@@ -123,6 +126,7 @@ class Spool:
         try:
             self._db = sqlite3.connect(str(self.path), check_same_thread=False, isolation_level=None)
             self._db.execute("PRAGMA journal_mode=WAL")
+            self._fsync = fsync
             self._db.execute(f"PRAGMA synchronous={'FULL' if fsync else 'NORMAL'}")
             self._db.executescript(_SCHEMA)
             self._bytes, self._count = self._db.execute("SELECT COALESCE(SUM(size),0), COUNT(*) FROM entries").fetchone()
@@ -130,6 +134,8 @@ class Spool:
         except sqlite3.DatabaseError as exc:
             raise SpoolError(f"spool {self.path}: {exc}") from None
         self._discarded_total = 0
+        self._last_full_log = -1e9
+        self._unlogged: list[GapRange] = []
         self.full = False  # last store had to discard something (cleared when a store fits again)
 
     # ----------------------------------------------------------------------------- sequences
@@ -165,7 +171,8 @@ class Spool:
                         for (sz,) in db.execute("DELETE FROM entries WHERE bus=? AND stream='status' RETURNING size", (it.bus,)).fetchall():
                             self._bytes -= sz
                             self._count -= 1
-                    need = self._bytes + it.size - self.max_bytes
+                    # status entries (at most one per bus) always fit: they carry the gap reports
+                    need = 0 if it.stream == "status" else self._bytes + it.size - self.max_bytes
                     if need > 0:
                         if self.policy == "refuse_new" or it.size > self.max_bytes:
                             discarded.append((it.bus, it.stream, it.seq, it.t_ns))
@@ -190,10 +197,23 @@ class Spool:
                 raise
             self.full = bool(ranges)
             self._discarded_total += len(discarded)
-        for g in ranges:
-            log.error("SPOOL FULL (%s, %d of %d bytes, policy %s): discarded %s/%s seq %d..%d",
-                      self.path, self._bytes, self.max_bytes, self.policy, g.bus, g.stream, g.first, g.last)
+        if ranges:
+            self._log_full(ranges)
         return stored, ranges
+
+    def _log_full(self, ranges: list[GapRange]) -> None:
+        """ERROR at the first discard, then at most every 10 s with what was discarded since (a full
+        spool discards on every store; one line per store would drown the log)."""
+        self._unlogged.extend(ranges)
+        now = time.monotonic()
+        if now - self._last_full_log < 10.0:
+            return
+        self._last_full_log = now
+        rs = _merge(self._unlogged)
+        self._unlogged = []
+        shown = ", ".join(f"{g.bus}/{g.stream} {g.first}..{g.last}" for g in rs[:6]) + (" ..." if len(rs) > 6 else "")
+        log.error("SPOOL FULL (%s: %d of %d bytes, policy %s): discarded %d messages, seq %s; reported as gaps on status",
+                  self.path, self._bytes, self.max_bytes, self.policy, sum(g.last - g.first + 1 for g in rs), shown)
 
     def _drop_oldest(self, need: int) -> list[tuple]:
         out = []
@@ -228,14 +248,30 @@ class Spool:
     def read_after(self, after_id: int, limit: int = 256) -> list[Entry]:
         """Entries with id > after_id in send order."""
         with self._lock:
-            rows = self._db.execute("SELECT id, bus, stream, seq, key, payload, attachment FROM entries WHERE id > ? ORDER BY id LIMIT ?",
+            rows = self._db.execute("SELECT id, bus, stream, seq, key, payload, attachment, sent_at FROM entries WHERE id > ? ORDER BY id LIMIT ?",
                                     (after_id, limit)).fetchall()
         return [Entry(*r) for r in rows]
 
     def mark_sent(self, ids: Sequence[int], when: float | None = None) -> None:
         t = time.time() if when is None else when
-        with self._lock:
+        with self._lock, self._lazy():
+            self._db.execute("BEGIN")
             self._db.executemany("UPDATE entries SET sent_at=? WHERE id=?", [(t, i) for i in ids])
+            self._db.execute("COMMIT")
+
+    @contextmanager
+    def _lazy(self):
+        """Commit without fsync: for bookkeeping whose loss on power failure is harmless (send
+        times, confirmed deletions, gap bookkeeping — at worst something is re-sent or re-reported).
+        Only `store` (seq assignment + data) must be on disk before the message leaves."""
+        if not self._fsync:
+            yield
+            return
+        self._db.execute("PRAGMA synchronous=OFF")
+        try:
+            yield
+        finally:
+            self._db.execute("PRAGMA synchronous=FULL")
 
     def oldest(self) -> tuple[int, float] | None:
         """(id, sent_at) of the oldest unconfirmed entry (sent_at 0: never sent)."""
@@ -251,7 +287,7 @@ class Spool:
     def ack(self, bus: str, stream: str, ranges: Iterable[tuple[int, int]], through: int) -> int:
         """Delete confirmed entries; returns how many were deleted."""
         deleted = 0
-        with self._lock:
+        with self._lock, self._lazy():
             self._db.execute("BEGIN IMMEDIATE")
             try:
                 spans = list(ranges)
@@ -272,7 +308,7 @@ class Spool:
     # ----------------------------------------------------------------------------- gaps
     def gaps_for_status(self, bus: str, status_seq: int) -> list[GapRange]:
         """All unconfirmed gaps of ``bus``, marking those not yet carried as carried by ``status_seq``."""
-        with self._lock:
+        with self._lock, self._lazy():
             self._db.execute("UPDATE gaps SET first_status_seq=? WHERE bus=? AND first_status_seq IS NULL", (status_seq, bus))
             rows = self._db.execute("SELECT bus, stream, first, last, reason, t_first_ns, t_last_ns FROM gaps WHERE bus=? ORDER BY id",
                                     (bus,)).fetchall()
@@ -281,7 +317,7 @@ class Spool:
     def clear_gaps(self, bus: str, confirmed_status_seq: int) -> int:
         """A Status with seq s is confirmed: every gap first carried by a status <= s is known to the
         fleet side (statuses are cumulative, so a later one carries every earlier gap too)."""
-        with self._lock:
+        with self._lock, self._lazy():
             return self._db.execute("DELETE FROM gaps WHERE bus=? AND first_status_seq IS NOT NULL AND first_status_seq <= ?",
                                     (bus, confirmed_status_seq)).rowcount
 
@@ -326,4 +362,15 @@ def _ranges(items: list[tuple], reason: str) -> list[GapRange]:
             out[-1] = GapRange(bus, stream, g.first, seq, reason, g.t_first_ns, t_ns)
         else:
             out.append(GapRange(bus, stream, seq, seq, reason, t_ns, t_ns))
+    return out
+
+
+def _merge(rs: list[GapRange]) -> list[GapRange]:
+    out: list[GapRange] = []
+    for g in sorted(rs, key=lambda g: (g.bus, g.stream, g.first)):
+        if out and out[-1].bus == g.bus and out[-1].stream == g.stream and out[-1].last + 1 >= g.first:
+            o = out[-1]
+            out[-1] = GapRange(o.bus, o.stream, o.first, max(o.last, g.last), o.reason, o.t_first_ns, g.t_last_ns)
+        else:
+            out.append(g)
     return out
