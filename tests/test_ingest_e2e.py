@@ -266,7 +266,8 @@ def test_real_edge_publisher_through_router_and_ingest_outages_and_spool_drain(t
         ing.terminate()
         stop_proc(rt)
     stats = ing.stats()
-    assert stats["counters"]["resent_accepted"] > 0  # the spool drain re-sent what was not confirmed
+    # the restarted ingest got the outage's data, and re-sent copies of what it already had (deduped)
+    assert stats["counters"]["archived_accel"] > 0 and stats["counters"]["duplicate"] > 0
     assert all(has_valid_footer(f) for f in arch.glob("*.mcap"))
     counts = _archived(arch)
     assert set(counts.values()) == {1}
