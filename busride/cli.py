@@ -22,6 +22,8 @@ COMMAND_MODULES: list[str] = [
     "edge.cli",
     "edge.sim.cli",
     "pipeline.passes.cli",
+    "ingest.cli",
+    "storage.archive.cli",
 ]
 
 
