@@ -32,11 +32,11 @@ class CandidateIndex:
         self.tree = cKDTree(self.xy)
         self.n_pieces = np.diff(seg.sec_ptr) - 1
 
-    def query(self, q: np.ndarray, radius_m: float, k: int = 24, max_cand: int = 8):
+    def query(self, q: np.ndarray, radius_m: float, k: int | None = None, max_cand: int = 8):
         """Best candidates per fix: arrays (Q, max_cand*2) of section, chainage, distance (inf = none)."""
         seg = self.seg
         Q = len(q)
-        kk = min(k, len(self.xy))
+        kk = min(k or 5 * max_cand, len(self.xy))
         d, j = self.tree.query(q, k=kk, distance_upper_bound=radius_m + 10.0)
         d = d.reshape(Q, kk)
         j = j.reshape(Q, kk)

@@ -96,8 +96,9 @@ class CrossingTracker:
 
     # ---- feeding ---------------------------------------------------------------------------------
     def feed(self, slot: np.ndarray, t: np.ndarray, sec: np.ndarray, off: np.ndarray, dist: np.ndarray,
-             start: np.ndarray) -> list[Crossing]:
-        """Decided positions, at most one per bus (``start``: first position of a new run)."""
+             start: np.ndarray, n: np.ndarray | int = 1) -> list[Crossing]:
+        """Decided positions, at most one per bus (``start``: first position of a new run;
+        ``n``: how many fixes the position stands for, >1 for a standstill)."""
         out: list[Crossing] = []
         if len(slot) == 0:
             return out
@@ -105,8 +106,7 @@ class CrossingTracker:
         for i in np.nonzero(start | ~self.active[slot])[0]:
             out += self._end_run(int(slot[i]))
             self._begin_run(int(slot[i]), float(t[i]), int(sec[i]), float(off[i]))
-        cont = ~(start | (self.count[slot] == 1) & (self.last_t[slot] == t))
-        cont &= self.last_t[slot] < t
+        cont = self.last_t[slot] < t  # (a run begun just now has last_t == t)
         b = slot[cont]
         ns, no, nt = sec[cont], off[cont], t[cont]
         same = self.sec[b] == ns
@@ -122,8 +122,8 @@ class CrossingTracker:
         for i in np.nonzero(~quiet)[0]:
             out += self._event(int(b[i]), float(nt[i]), int(ns[i]), float(no_c[i]), same[i])
         # fix counts / residuals of the open record, for all buses at once
-        self.open_n[slot] += 1
-        self.open_d2[slot] += np.where(np.isfinite(dist), dist, 0.0) ** 2
+        self.open_n[slot] += n
+        self.open_d2[slot] += n * np.where(np.isfinite(dist), dist, 0.0) ** 2
         due = slot[self.count[slot] >= self.due[slot]]
         out += self._resolve(due)
         return out

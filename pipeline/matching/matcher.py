@@ -41,12 +41,13 @@ class MatchConfig:
     radius_m: float = 60.0          # candidate search radius (at least 5σ is used)
     max_cand: int = 6               # distinct road lines per fix (×2 with the twin directions)
     max_gap_s: float = 30.0
-    vmax_mps: float = 40.0
+    vmax_mps: float = 25.0          # 90 km/h: faster implied moves are outliers / infeasible
+    outlier_sigmas: float = 4.0     # a fix farther than this many σ from every road is an outlier
     back_tol_m: float = 30.0
     uturn_penalty_m: float = 60.0
     off_route_penalty: float = 3.0
     stand_speed_mps: float = 0.5
-    stand_window: int = 5           # 0 disables the standstill hold
+    stand_window: int = 10          # fixes in the standstill test; 0 disables the hold
     max_outliers: int = 4
     graph_radius_m: float = 1000.0
 
@@ -97,14 +98,15 @@ class FleetMatcher:
         self.H = self.cfg.lag + 1
         self.cap = 0
         self._alloc(16)
-        self.stats = {"fixes": 0, "outliers": 0, "breaks": 0, "held": 0, "out_of_order": 0}
+        self.stats = {"fixes": 0, "outliers": 0, "breaks": 0, "held": 0, "out_of_order": 0, "gaps": 0,
+                      "dead_ends": 0}
 
     # ---- state ---------------------------------------------------------------------------------
     def _alloc(self, cap: int) -> None:
         C, H, Wn = self.C, self.H, max(1, self.cfg.stand_window)
         spec = {"nstep": (0, ()), "ndec": (0, ()), "score": (-np.inf, (C,)), "r_sec": (0, (H, C)),
                 "r_off": (0.0, (H, C)), "r_dist": (np.inf, (H, C)), "r_bp": (0, (H, C)), "r_t": (0.0, (H,)),
-                "r_xy": (0.0, (H, 2)), "r_held": (False, (H,)), "has_last": (False, ()), "last_t": (-np.inf, ()),
+                "r_xy": (0.0, (H, 2)), "r_held": (False, (H,)), "r_t2": (0.0, (H,)), "r_nh": (0, (H,)), "has_last": (False, ()), "last_t": (-np.inf, ()),
                 "last_xy": (0.0, (2,)), "n_out": (0, ()), "w_xy": (0.0, (Wn, 2)), "w_n": (0, ()),
                 "route": (-1, ()), "new_run": (True, ())}
         for name, (fill, shape) in spec.items():
@@ -130,7 +132,7 @@ class FleetMatcher:
 
     @property
     def state_bytes_per_bus(self) -> float:
-        names = ["nstep", "ndec", "score", "r_sec", "r_off", "r_dist", "r_bp", "r_t", "r_xy", "r_held", "has_last",
+        names = ["nstep", "ndec", "score", "r_sec", "r_off", "r_dist", "r_bp", "r_t", "r_xy", "r_held", "r_t2", "r_nh", "has_last",
                  "last_t", "last_xy", "n_out", "w_xy", "w_n", "route", "new_run"]
         tr = ["active", "sec", "off", "cur_seg", "s", "last_t", "count", "rt", "rs", "open_n", "open_d2", "due"]
         return (sum(getattr(self, n).nbytes for n in names) + sum(getattr(self.tracker, n).nbytes for n in tr)) / self.cap
@@ -207,12 +209,14 @@ class FleetMatcher:
         # gaps end the run
         gap = self.has_last[b] & (t - self.last_t[b] > cfg.max_gap_s)
         for s in b[gap]:
+            self.stats["gaps"] += 1
             out += self._break(int(s))
         running = self.has_last[b]
         dt = np.where(running, t - self.last_t[b], 1.0)
         dgc = np.hypot(*(xy - self.last_xy[b]).T)
-        none = ~np.isfinite(dist).any(axis=1)
-        jump = running & (dgc > cfg.vmax_mps * dt + 4 * sig + 20.0)
+        # no road within 4σ, or a jump faster than vmax: an outlier (skipped, not matched)
+        none = ~(np.min(dist, axis=1) <= cfg.outlier_sigmas * sig)
+        jump = running & (dgc > cfg.vmax_mps * dt + 3 * sig + 10.0)
         outl = none | jump
         if outl.any():
             self.stats["outliers"] += int(outl.sum())
@@ -237,12 +241,34 @@ class FleetMatcher:
         elif spd is not None and np.isfinite(spd).all():
             stand = spd < cfg.stand_speed_mps
         else:
-            wx = self.w_xy[b]
-            spread = np.hypot(*(wx - wx.mean(axis=1, keepdims=True)).transpose(2, 0, 1)).max(axis=1)
-            stand = (self.w_n[b] >= Wn) & (spread < 3.0 * sig)
+            # the mean of the older half of the window vs the newer half: noise moves it by
+            # ~σ·sqrt(4/W) (2.3× that is the 99.9 % level), a bus at v by ~v·W/2
+            order = (self.w_n[b][:, None] + np.arange(Wn)[None, :]) % Wn  # oldest -> newest
+            wx = np.take_along_axis(self.w_xy[b], order[:, :, None], 1)
+            h = Wn // 2
+            disp = np.hypot(*(wx[:, h:].mean(axis=1) - wx[:, :h].mean(axis=1)).T)
+            stand = (self.w_n[b] >= Wn) & (disp < 2.3 * sig * np.sqrt(4.0 / Wn))
             if spd is not None:
                 stand = np.where(np.isfinite(spd), spd < cfg.stand_speed_mps, stand)
         stand &= running & (self.nstep[b] > 0)
+        if stand.any():
+            # standstill: no new HMM step; the current step absorbs the fix (its decision, made
+            # when the bus moves on, covers the whole stop with one position)
+            self.stats["held"] += int(stand.sum())
+            bs = b[stand]
+            ps = (self.nstep[bs] - 1) % self.H
+            self.r_t2[bs, ps] = t[stand]
+            self.r_nh[bs, ps] += 1
+            self.r_held[bs, ps] = True
+            self.last_t[bs] = t[stand]
+            self.last_xy[bs] = xy[stand]
+            mvg = ~stand
+            b, t, xy, sig, dt, dgc, running = b[mvg], t[mvg], xy[mvg], sig[mvg], dt[mvg], dgc[mvg], running[mvg]
+            sec, off, dist = sec[mvg], off[mvg], dist[mvg]
+            spd = None if spd is None else spd[mvg]
+            stand = stand[mvg]
+            if len(b) == 0:
+                return out
         # emission
         loge = -0.5 * (dist / sig[:, None]) ** 2
         if self.route_aware and len(self._route_ids):
@@ -280,19 +306,12 @@ class FleetMatcher:
             bp[mv] = j
             dead = ~np.isfinite(new_score[mv]).any(axis=1)
             if dead.any():  # no feasible transition: end the run, start a new one here
+                self.stats["dead_ends"] += int(dead.sum())
                 for s in bm[dead]:
                     out += self._break(int(s), keep_last=True)
                 idx = np.nonzero(mv)[0][dead]
                 new_score[idx] = loge[idx]
                 running[idx] = False
-        # --- standstill: hold (identity step)
-        if stand.any():
-            self.stats["held"] += int(stand.sum())
-            bs = b[stand]
-            sec[stand] = self.r_sec[bs, prev[stand]]
-            off[stand] = self.r_off[bs, prev[stand]]
-            dist[stand] = self.r_dist[bs, prev[stand]]
-            new_score[stand] = self.score[bs]
         starting = ~running | (self.nstep[b] == 0)
         bp[starting] = -1
         pos = self.nstep[b] % H  # (a break above reset nstep)
@@ -306,7 +325,9 @@ class FleetMatcher:
         self.r_bp[b, pos] = bp
         self.r_t[b, pos] = t
         self.r_xy[b, pos] = xy
-        self.r_held[b, pos] = stand
+        self.r_held[b, pos] = False
+        self.r_t2[b, pos] = t
+        self.r_nh[b, pos] = 0
         self.nstep[b] += 1
         self.has_last[b] = True
         self.last_t[b] = t
@@ -324,7 +345,8 @@ class FleetMatcher:
         return out
 
     def _emit(self, b: np.ndarray, p: np.ndarray, j: np.ndarray) -> list[Crossing]:
-        """Hand decided states (bus slots, ring positions, candidate columns) to the crossing tracker."""
+        """Hand decided states (bus slots, ring positions, candidate columns) to the crossing tracker.
+        A step that absorbed a standstill is handed over twice: at its first and its last fix."""
         sec = self.r_sec[b, p, j]
         off = self.r_off[b, p, j]
         dist = self.r_dist[b, p, j]
@@ -332,10 +354,19 @@ class FleetMatcher:
         start = self.new_run[b].copy()
         self.new_run[b] = False
         self.ndec[b] += 1
+        nh = self.r_nh[b, p]
         if self.keep_matched:
             self._matched.append((b.copy(), t.copy(), sec.copy(), off.copy(), dist.copy(), self.r_xy[b, p].copy(),
                                   self.r_held[b, p].copy(), start.copy()))
-        return self.tracker.feed(b, t, sec, off, dist, start)
+        out = self.tracker.feed(b, t, sec, off, dist, start)
+        h = nh > 0
+        if h.any():
+            t2 = self.r_t2[b, p][h]
+            if self.keep_matched:
+                self._matched.append((b[h].copy(), t2.copy(), sec[h].copy(), off[h].copy(), dist[h].copy(),
+                                      self.r_xy[b, p][h].copy(), np.ones(h.sum(), bool), np.zeros(h.sum(), bool)))
+            out += self.tracker.feed(b[h], t2, sec[h], off[h], dist[h], np.zeros(h.sum(), bool), n=nh[h])
+        return out
 
     def _break(self, s: int, keep_last: bool = False) -> list[Crossing]:
         """End bus ``s``'s run: decide every pending step, close its open segment."""

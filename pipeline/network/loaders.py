@@ -188,11 +188,27 @@ def geojson_routes(obj: dict, stem: str, source: str) -> list[Route]:
         lines = _lines(f.get("geometry"))
         if not lines:
             continue
-        ll = np.concatenate(lines)
+        ll = np.concatenate(_orient(lines))
         keep = np.concatenate([[True], np.any(np.diff(ll, axis=0) != 0, axis=1)])
         rid = stem if len(obj["features"]) == 1 else f"{stem}#{i}"
         name = str((f.get("properties") or {}).get("name") or stem)
         out.append(Route(rid, ll[keep], name, source))
+    return out
+
+
+def _orient(lines: list[np.ndarray]) -> list[np.ndarray]:
+    """Chain pieces in file order, flipping a piece when its far end meets the previous piece
+    (KML exports store some pieces of a GeometryCollection reversed)."""
+    if len(lines) < 2:
+        return lines
+    out = [lines[0]]
+    a, b = lines[0], lines[1]
+    gap = lambda p, q: float(np.hypot(*(p - q)))
+    if min(gap(a[0], b[0]), gap(a[0], b[-1])) < min(gap(a[-1], b[0]), gap(a[-1], b[-1])):
+        out[0] = a[::-1]
+    for ln in lines[1:]:
+        end = out[-1][-1]
+        out.append(ln if gap(ln[0], end) <= gap(ln[-1], end) else ln[::-1])
     return out
 
 
