@@ -68,18 +68,22 @@ def _epoch_ns(text: str | None) -> int | None:
     return int(t.timestamp() * 1e9)
 
 
+def _grid_size(text: str) -> tuple[int, int]:
+    try:
+        nx, ny = (int(v) for v in text.lower().split("x"))
+    except ValueError:
+        raise UserError(f"--grid {text!r}: expected NXxNY like 6x6") from None
+    if not (2 <= nx <= 60 and 2 <= ny <= 60):
+        raise UserError(f"--grid {text}: each side must be 2..60 nodes")
+    return nx, ny
+
+
 def _network(args):
     from edge.sim.network import from_pipeline_network, grid_pipeline
 
     src = args.network or args.osm
     if src is None:
-        try:
-            nx, ny = (int(v) for v in args.grid.lower().split("x"))
-        except ValueError:
-            raise UserError(f"--grid {args.grid!r}: expected NXxNY like 6x6") from None
-        if not (2 <= nx <= 60 and 2 <= ny <= 60):
-            raise UserError(f"--grid {args.grid}: each side must be 2..60 nodes")
-        return grid_pipeline(nx, ny)
+        return grid_pipeline(*_grid_size(args.grid))
     path = Path(src)
     if not path.exists():
         raise UserError(f"{'--network' if args.network else '--osm'} {src}: no such file")
@@ -95,13 +99,39 @@ def _network(args):
 
 
 def run(args) -> int:
-    from edge.sim.fleet import FleetSim, SimParams
-    from edge.sim.paths import grid_loops, load_routes
+    # Cheap checks first (no numpy/scipy/zenoh imports yet): a mistake costs the user no wait.
+    from edge.sim.checks import check_basic
 
-    epoch = _epoch_ns(args.start)
+    try:
+        check_basic(args.buses, args.duration, args.rate, noise_mps2=args.noise)
+    except ValueError as exc:
+        raise UserError(str(exc)) from None
+    if not args.block > 0:
+        raise UserError(f"--block must be > 0 s, got {args.block}")
+    if args.time_scale < 0:
+        raise UserError(f"--time-scale must be >= 0 (0 = as fast as possible), got {args.time_scale}")
+    for opt, f in (("--network", args.network), ("--osm", args.osm)):
+        if f is not None and not Path(f).exists():
+            raise UserError(f"{opt} {f}: no such file")
     for r in args.routes:
         if not Path(r).exists():
             raise UserError(f"--routes {r}: no such file")
+    if args.network is None and args.osm is None:
+        _grid_size(args.grid)
+    epoch = _epoch_ns(args.start)
+    from busride import wire
+
+    try:
+        wire.check_chunk(args.fleet, "--fleet")
+    except ValueError as exc:
+        raise UserError(str(exc)) from None
+    from edge.session import check_endpoint
+
+    for ep in args.connect:
+        check_endpoint(ep)
+    from edge.sim.fleet import FleetSim, SimParams
+    from edge.sim.paths import grid_loops, load_routes
+
     net, nodes = _network(args)
     try:
         routes = load_routes(args.routes, net) if args.routes else None

@@ -23,6 +23,7 @@ from typing import Iterator
 import numpy as np
 
 from edge.sim.bus import QuarterBusBank
+from edge.sim.checks import check_basic
 from edge.sim.gps import BusClock, GpsParams, GpsTrack, simulate_track
 from edge.sim.network import SimNetwork, from_pipeline_network, grid_pipeline
 from edge.sim.paths import grid_loops, load_routes, random_routes
@@ -65,21 +66,9 @@ class SimParams:
     quarter_bus: QuarterBusParams = field(default_factory=QuarterBusParams.paper)
 
     def check(self) -> None:
-        if not (self.n_buses >= 1):
-            raise ValueError(f"--buses must be at least 1, got {self.n_buses}")
-        if not (self.duration_s > 0 and np.isfinite(self.duration_s)):
-            raise ValueError(f"--duration must be positive seconds, got {self.duration_s}")
-        if not (self.rate_hz >= 50 and self.rate_hz <= 5000 and float(self.rate_hz).is_integer()):
-            raise ValueError(f"--rate must be a whole number of Hz in 50–5000, got {self.rate_hz}")
-        n = self.chunk_s * self.rate_hz
-        if not (self.chunk_s > 0 and abs(n - round(n)) < 1e-9):
-            raise ValueError(f"chunk of {self.chunk_s} s is not a whole number of samples at {self.rate_hz:g} Hz")
-        if self.block_s < self.chunk_s or abs(self.block_s / self.chunk_s - round(self.block_s / self.chunk_s)) > 1e-9:
-            raise ValueError(f"block {self.block_s} s must be a whole number of {self.chunk_s} s chunks")
+        check_basic(self.n_buses, self.duration_s, self.rate_hz, self.chunk_s, self.block_s, self.noise_mps2)
         if self.bus_ids is not None and len(self.bus_ids) != self.n_buses:
             raise ValueError(f"{len(self.bus_ids)} bus ids given for {self.n_buses} buses")
-        if self.noise_mps2 < 0:
-            raise ValueError(f"noise must be ≥ 0, got {self.noise_mps2}")
 
     def to_dict(self) -> dict:
         return asdict(self)
