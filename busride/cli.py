@@ -19,6 +19,8 @@ from busride.errors import UserError
 COMMAND_MODULES: list[str] = [
     "edge.cli",
     "edge.sim.cli",
+    "pipeline.science.cli_bri",
+    "pipeline.science.cli",
 ]
 
 
