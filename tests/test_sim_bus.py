@@ -4,7 +4,7 @@ import numpy as np
 import pytest
 from scipy.signal import StateSpace, lsim
 
-from edge.sim.bus import QuarterBusBank
+from pipeline.science.quarter_bus import SeatVibration
 from edge.sim.roads import RoadParams, RoadSurface
 from pipeline.science.quarter_bus import QuarterBusParams, seat_acceleration
 from pipeline.science.smoothing import box_average_at
@@ -29,7 +29,7 @@ def _science_start(elev, dx, x):
 def test_constant_speed_equals_science_core(surf, speed):
     ref = seat_acceleration(surf.elev_m, surf.dx_m, speed, FS, run_in_s=0.0)
     x = speed * np.arange(ref.size) / FS
-    bank = QuarterBusBank(FS, 1)
+    bank = SeatVibration(FS, 1)
     out = bank.process(_science_start(surf.elev_m, surf.dx_m, x)[None])[0]
     assert np.max(np.abs(out - ref)) <= 1e-9 * np.max(np.abs(ref)) + 1e-12
 
@@ -38,11 +38,11 @@ def test_state_carried_across_blocks_and_buses_independent(surf):
     x1 = 10.0 * np.arange(20000) / FS
     x2 = 14.0 * np.arange(20000) / FS
     z = np.vstack([box_average_at(surf.elev_m, surf.dx_m, 0.304, x1), box_average_at(surf.elev_m, surf.dx_m, 0.304, x2)])
-    whole = QuarterBusBank(FS, 2).process(z)
-    bank = QuarterBusBank(FS, 2)
+    whole = SeatVibration(FS, 2).process(z)
+    bank = SeatVibration(FS, 2)
     parts = np.hstack([bank.process(z[:, a:b]) for a, b in [(0, 1), (1, 777), (777, 7500), (7500, 20000)]])
     assert np.allclose(parts, whole, rtol=0, atol=1e-12)
-    single = QuarterBusBank(FS, 1).process(z[1:2])
+    single = SeatVibration(FS, 1).process(z[1:2])
     assert np.allclose(single[0], whole[1], rtol=0, atol=1e-12)
 
 
@@ -56,7 +56,7 @@ def test_time_varying_speed_equals_continuous_solver(surf):
     zr = zr - zr[0]
     a, b, c = QuarterBusParams.paper().matrices()
     _, y, _ = lsim(StateSpace(a, b[:, None], c[None, :], np.zeros((1, 1))), zr, t, interp=True)
-    out = QuarterBusBank(FS, 1).process(zr[None])[0]
+    out = SeatVibration(FS, 1).process(zr[None])[0]
     assert np.max(np.abs(out - y)) <= 1e-6 * np.max(np.abs(y))
     assert np.sqrt(np.mean(out**2)) > 0.05                 # a real signal, not zeros
 

@@ -1,73 +1,59 @@
-"""Seat acceleration of many buses at once: the science core's quarter-bus, run in the time domain.
+"""Seat acceleration of many buses at once: the science core's quarter-bus, driven in the time domain.
 
-The quarter-bus (``pipeline.science.quarter_bus.QuarterBusParams.matrices``) is linear and
-time-invariant in *time*; speed only enters through the road input. With a time-varying speed the
-input is the time series ``z_r(t_k) = h̄(x(t_k))`` (h̄: the profile smoothed by the tyre's 304 mm
-moving average, x(t): the bus's chainage), sampled at a fixed rate. A fixed-rate exact
-discretisation (matrix exponential with a first-order hold: the input is linear between samples)
-is then exact for *any* speed profile — the same discretisation the science core uses at constant
-speed, so at constant speed the two agree to rounding.
+The quarter-bus (``pipeline.science.quarter_bus``) is linear and time-invariant in *time*; speed
+only enters through the road input. With a time-varying speed the input is the time series
+``z_r(t_k) = h̄(x(t_k))`` (h̄: the hidden profile under the tyre's 304 mm moving average, x(t): the
+bus's chainage) at a fixed rate, and the science core's fixed-rate exact discretisation (matrix
+exponential, first-order hold: the input is linear between samples) is exact for *any* speed
+profile — the same discretisation as its constant-speed ``seat_acceleration``.
 
-The recursion ``x[k+1] = Φ x[k] + Γ0 u[k] + Γ1 u[k+1]`` runs in modal form (Φ = V Λ V⁻¹): one
-complex first-order ``lfilter`` per mode over a (buses × samples) block, with each mode's state
-carried from block to block — so a bus's response is continuous across blocks and across segment
-and section boundaries (never restarted), and many buses cost one C call per mode.
+This module only assembles that input for a block of samples of every bus (through whichever
+sections each bus is on: the response runs on continuously across segment and section
+boundaries, never restarted) and runs the science core's streaming ``SeatVibration`` bank, one
+stream per bus, state carried from block to block. Below ``min_internal_hz`` (e.g. a 200 Hz
+phone-like sensor) the model runs at a whole multiple of the output rate and is point-sampled, so
+the road input is sampled finely enough (≤ ~4 cm at 60 km/h) whatever the output rate.
 """
 
 from __future__ import annotations
 
 import numpy as np
-from scipy.linalg import expm
-from scipy.signal import lfilter
 
-from pipeline.science.quarter_bus import QuarterBusParams
-
-
-def _discretise_foh(a: np.ndarray, b: np.ndarray, dt: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """Φ, Γ0, Γ1 of the exact first-order-hold discretisation (Van Loan: one augmented expm)."""
-    n = a.shape[0]
-    m = np.zeros((n + 2, n + 2))
-    m[:n, :n] = a
-    m[:n, n] = b
-    m[n, n + 1] = 1.0 / dt
-    e = expm(m * dt)
-    phi, p1, p2 = e[:n, :n], e[:n, n], e[:n, n + 1]
-    return phi, p1 - p2, p2
+from edge.sim.network import SimNetwork
+from edge.sim.roads import RoadSurface
+from edge.sim.routes import Itinerary
+from pipeline.science.quarter_bus import QuarterBusParams, SeatVibration, road_input
 
 
-class QuarterBusBank:
-    """Streaming seat acceleration z̈_p (m/s²) for ``n_buses`` road-input streams at ``fs_hz``.
+def oversample_factor(rate_hz: float, min_internal_hz: float) -> int:
+    return int(np.ceil(min_internal_hz / rate_hz)) if rate_hz < min_internal_hz else 1
 
-    Each bus starts at rest on the static equilibrium of its first input sample (that value is
-    subtracted from all its later inputs: the model is linear, an offset only matters at t = 0).
-    """
 
-    def __init__(self, fs_hz: float, n_buses: int, params: QuarterBusParams | None = None) -> None:
-        self.params = params or QuarterBusParams.paper()
-        self.fs_hz = float(fs_hz)
-        a, b, c = self.params.matrices()
-        phi, g0, g1 = _discretise_foh(a, b, 1.0 / self.fs_hz)
-        lam, v = np.linalg.eig(phi)
-        vinv = np.linalg.inv(v)
-        keep = lam.imag > 1e-12
-        if keep.sum() * 2 != lam.size:
-            raise ValueError("quarter-bus modes are expected to be three under-damped pairs")
-        self._lam = lam[keep]
-        self._g0 = (vinv @ g0)[keep]
-        self._g1 = (vinv @ g1)[keep]
-        self._cw = 2.0 * (c @ v)[keep]
-        self._zi = np.zeros((self._lam.size, n_buses, 1), complex)
-        self._u0: np.ndarray | None = None
-        self.n_buses = n_buses
+def tyre_input(net: SimNetwork, surface: RoadSurface, it: Itinerary, s: np.ndarray, params: QuarterBusParams) -> np.ndarray:
+    """Road input z_r (m) under a bus at itinerary distances ``s`` (one or more sections)."""
+    k, c = it.locate(s)
+    z = np.empty(s.shape)
+    bounds = np.flatnonzero(np.diff(k)) + 1          # s is non-decreasing: pieces come in runs
+    for a, b in zip(np.r_[0, bounds], np.r_[bounds, k.size]):
+        sec = net.sections[it.pieces[k[a]].section_id]
+        surf = surface.section(sec.section_id, sec.length_m)
+        z[a:b] = road_input(surf.elev_m, surf.dx_m, c[a:b], params)
+    return z
+
+
+class SeatBank:
+    """Noise-free seat acceleration z̈_p (m/s²) of ``n_buses`` buses at ``rate_hz``, block by block."""
+
+    def __init__(self, rate_hz: float, n_buses: int, params: QuarterBusParams, min_internal_hz: float = 400.0) -> None:
+        self.rate_hz = float(rate_hz)
+        self.oversample = oversample_factor(self.rate_hz, min_internal_hz)
+        self.params = params
+        self._vib = SeatVibration(self.rate_hz * self.oversample, n_buses, params)
+
+    def internal_times(self, k0: int, n_out: int, rate_true: float) -> np.ndarray:
+        """True times (s) of the internal samples for output samples k0 … k0+n_out−1 of one bus."""
+        return (k0 + np.arange(n_out * self.oversample) / self.oversample) / rate_true
 
     def process(self, zr: np.ndarray) -> np.ndarray:
-        """Road input (n_buses, n) in m → seat acceleration (n_buses, n), state carried to the next call."""
-        zr = np.asarray(zr, float)
-        if self._u0 is None:
-            self._u0 = zr[:, :1].copy()
-        u = zr - self._u0
-        y = np.zeros(u.shape)
-        for i in range(self._lam.size):
-            w, self._zi[i] = lfilter([self._g1[i], self._g0[i]], [1.0, -self._lam[i]], u, axis=-1, zi=self._zi[i])
-            y += (self._cw[i] * w).real
-        return y
+        """Road input at the internal rate (n_buses, n_out·oversample) → z̈_p at the output rate."""
+        return self._vib.process(zr)[:, ::self.oversample]

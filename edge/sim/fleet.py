@@ -22,7 +22,7 @@ from typing import Iterator
 
 import numpy as np
 
-from edge.sim.bus import QuarterBusBank
+from edge.sim.bus import SeatBank, oversample_factor, tyre_input
 from edge.sim.checks import check_basic
 from edge.sim.gps import BusClock, GpsParams, GpsTrack, simulate_track
 from edge.sim.network import SimNetwork, from_pipeline_network, grid_pipeline
@@ -34,7 +34,6 @@ from edge.sim.speed import SpeedParams, SpeedProfile, build_profile
 from edge.sim import truth as _truth
 from edge.sources.base import AccelChunk, GpsFix, Record
 from pipeline.science.quarter_bus import QuarterBusParams
-from pipeline.science.smoothing import box_average_at
 
 G0 = 9.80665
 DEFAULT_EPOCH_NS = int(_dt.datetime(2026, 1, 5, 8, 0, tzinfo=_dt.timezone.utc).timestamp()) * 10**9
@@ -123,7 +122,7 @@ class FleetSim:
         self._stop = threading.Event()
         self._done = False
         self.fs_out = float(params.rate_hz)
-        self.oversample = int(np.ceil(params.min_internal_hz / self.fs_out)) if self.fs_out < params.min_internal_hz else 1
+        self.oversample = oversample_factor(self.fs_out, params.min_internal_hz)
         self.buses = [self._plan(i) for i in range(params.n_buses)]
 
     # ---- planning ------------------------------------------------------------------------------
@@ -177,8 +176,7 @@ class FleetSim:
         self._stop.clear()
         p = self.params
         nb = len(self.buses)
-        fs_int = self.fs_out * self.oversample
-        bank = QuarterBusBank(fs_int, nb, p.quarter_bus)
+        bank = SeatBank(self.fs_out, nb, p.quarter_bus, p.min_internal_hz)
         from pipeline.science.wk import WkFilter
         wk = WkFilter(self.fs_out, nb)
         n_chunk = int(round(p.chunk_s * self.fs_out))
@@ -193,13 +191,11 @@ class FleetSim:
         block = 0
         while k0 < n_total and not self._stop.is_set():
             n_out = min(n_block_out, n_total - k0)
-            kk = k0 + np.arange(n_out * self.oversample) / self.oversample      # output-sample units
-            zr = np.empty((nb, kk.size))
+            zr = np.empty((nb, n_out * bank.oversample))
             for b, bus in enumerate(self.buses):
-                t = kk / rates[b]
-                s, _ = bus.profile.at(t)
-                zr[b] = self._road_input(bus.itinerary, s)
-            acc = bank.process(zr)[:, ::self.oversample]
+                s, _ = bus.profile.at(bank.internal_times(k0, n_out, rates[b]))
+                zr[b] = tyre_input(self.network, self.surface, bus.itinerary, s, p.quarter_bus)
+            acc = bank.process(zr)
             self._acc.add(k0, wk.process(acc))
             out: list[tuple[float, int, int, Record]] = []
             for b, bus in enumerate(self.buses):
@@ -229,17 +225,6 @@ class FleetSim:
             block += 1
         self._done = not self._stop.is_set()
         self._complete = k0 >= n_total
-
-    def _road_input(self, it: Itinerary, s: np.ndarray) -> np.ndarray:
-        """Tyre-smoothed elevation (304 mm moving average) under the bus at distances s."""
-        k, c = it.locate(s)
-        z = np.empty(s.shape)
-        for kk in np.unique(k):
-            m = k == kk
-            sec = self.network.sections[it.pieces[kk].section_id]
-            surf = self.surface.section(sec.section_id, sec.length_m)
-            z[m] = box_average_at(surf.elev_m, surf.dx_m, self.params.quarter_bus.tyre_base_m, c[m])
-        return z
 
     def _fix(self, bus: BusPlan, j: int) -> GpsFix:
         tr = bus.gps
