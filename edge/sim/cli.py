@@ -41,6 +41,9 @@ def register(subparsers) -> None:
     p.add_argument("--routes", nargs="+", metavar="FILE", default=[],
                    help="bus routes (LTA route GeoJSON, GTFS feed), snapped to the network; default: the "
                    "network's own routes, rectangular loops on the synthetic grid, or random drives")
+    p.add_argument("--stops", metavar="FILE", help="bus stops for --routes without their own (LTA stops.json, "
+                   "DataMall BusStops JSON or GeoJSON points): stops within 20 m of a route are served; "
+                   "default: a stop every ~400 m")
     p.add_argument("--grid", default="6x6", metavar="NXxNY", help="synthetic grid size when no network is given")
     p.add_argument("--fleet", default="sim", help="fleet name (key level busride/v1/<fleet>/...)")
     p.add_argument("--spool", metavar="DIR", help="spool directory (default: a fresh temporary one, removed at exit)")
@@ -113,6 +116,8 @@ def run(args) -> int:
     for opt, f in (("--network", args.network), ("--osm", args.osm)):
         if f is not None and not Path(f).exists():
             raise UserError(f"{opt} {f}: no such file")
+    if args.stops is not None and not Path(args.stops).exists():
+        raise UserError(f"--stops {args.stops}: no such file")
     for r in args.routes:
         if not Path(r).exists():
             raise UserError(f"--routes {r}: no such file")
@@ -134,7 +139,10 @@ def run(args) -> int:
 
     net, nodes = _network(args)
     try:
-        routes = load_routes(args.routes, net) if args.routes else None
+        from edge.sim.paths import read_stops
+
+        stops = read_stops(args.stops) if args.stops else None
+        routes = load_routes(args.routes, net, stops_lonlat=stops) if args.routes else None
         if routes is None and nodes is not None:
             routes = grid_loops(net, nodes, max(1, min(args.buses, 6)), args.seed)
         kw = {} if epoch is None else {"epoch_ns": epoch}

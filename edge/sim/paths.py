@@ -225,7 +225,33 @@ def stops_along(route: Route, net: SimNetwork, stops_xy: np.ndarray, max_dist_m:
     return np.sort(s_all[i[d <= max_dist_m]])
 
 
-def load_routes(paths, net: SimNetwork, max_dist_m: float = 20.0) -> list[Route]:
+def read_stops(path) -> np.ndarray:
+    """Bus stop positions (lon, lat) from an LTA/sgbusdata ``stops.json`` ({code: [lon, lat, …]}),
+    a DataMall ``BusStops`` list, or a GeoJSON of points. Raises ValueError naming the file."""
+    import json
+
+    try:
+        obj = json.loads(open(path, encoding="utf-8").read())
+    except (OSError, ValueError) as exc:
+        raise ValueError(f"{path}: cannot read stops ({exc})") from None
+    pts = []
+    if isinstance(obj, dict) and obj.get("type") == "FeatureCollection":
+        pts = [f["geometry"]["coordinates"][:2] for f in obj.get("features", [])
+               if (f.get("geometry") or {}).get("type") == "Point"]
+    elif isinstance(obj, dict):
+        pts = [v[:2] for v in obj.values() if isinstance(v, list) and len(v) >= 2]
+    elif isinstance(obj, list):
+        pts = [[o["Longitude"], o["Latitude"]] for o in obj if isinstance(o, dict) and "Longitude" in o]
+    try:
+        arr = np.asarray(pts, float).reshape(-1, 2)
+    except (TypeError, ValueError):
+        raise ValueError(f"{path}: stop coordinates are not numbers") from None
+    if arr.size == 0:
+        raise ValueError(f"{path}: no bus stops found (expected LTA stops.json, DataMall BusStops or GeoJSON points)")
+    return arr
+
+
+def load_routes(paths, net: SimNetwork, max_dist_m: float = 20.0, stops_lonlat: np.ndarray | None = None) -> list[Route]:
     """Routes from GTFS feeds / route GeoJSON files (``pipeline.network`` loaders), snapped to ``net``.
 
     Routes carried by the network itself (``--network`` built with routes) are used when ``paths``
@@ -257,5 +283,9 @@ def load_routes(paths, net: SimNetwork, max_dist_m: float = 20.0) -> list[Route]
         if r.stops:
             sx, sy = to_xy.transform([s["lon"] for s in r.stops], [s["lat"] for s in r.stops])
             route.stops_s = stops_along(route, net, np.column_stack([sx, sy]))
+        elif stops_lonlat is not None:
+            sx, sy = to_xy.transform(stops_lonlat[:, 0], stops_lonlat[:, 1])
+            s_on = stops_along(route, net, np.column_stack([sx, sy]), max_dist_m=20.0)
+            route.stops_s = s_on if s_on.size else None
         out.append(route)
     return out
