@@ -26,7 +26,7 @@ from pipeline.science.iso8608 import add_defect, class_of_gd, gd_range, generate
 @dataclass(frozen=True)
 class RoadParams:
     dx_m: float = 0.025
-    class_range: str = "A-C"
+    class_range: str = "A-B"
     rough_class_range: str = "C-D"
     rough_fraction: float = 0.1
     waviness: float = 2.0
