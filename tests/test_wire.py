@@ -166,3 +166,19 @@ def test_proto_text_lists_every_message():
     txt = w.proto_text()
     for m in ("AccelBlock", "Status", "Gap", "StreamCounters", "SeqRange", "StreamAck", "Ack"):
         assert f"message {m} {{" in txt
+
+
+def test_gps_absurd_hdop_encodes_with_saturated_covariance_and_is_quarantined_by_ingest():
+    from ingest.validate import Rejected, check
+
+    for hdop in (1e154, -1e200, 1.7e308):
+        p = w.encode_gps("b1", 1, 1_700_000_000_000_000_000, 1.3, 103.8, hdop=hdop)  # used to raise OverflowError
+        fix = w.decode("busride/v1/f/b1/gps", p, w.attachment("gps", 1, 1_700_000_000_000_000_000)).message
+        assert all(math.isfinite(c) for c in fix.position_covariance)
+        assert fix.position_covariance[0] == w.MAX_COVARIANCE_M2
+        assert w.gps_fields(fix).hdop == hdop  # the exact value travels in metadata
+    # ... so ingest names it instead of the edge crashing on it
+    p = w.encode_gps("b1", 1, 1_700_000_000_000_000_000, 1.3, 103.8, hdop=1e154)
+    with pytest.raises(Rejected) as exc:
+        check("busride/v1/f/b1/gps", p, w.attachment("gps", 1, 1_700_000_000_000_000_000), 1_700_000_000_000_000_000)
+    assert exc.value.reason == "gps_out_of_range"

@@ -6,7 +6,7 @@ protobuf payloads (``busride.v1.AccelBlock``, ``foxglove.LocationFix``, ``busrid
 """
 
 from busride.wire.codec import (
-    HEADER_SIZE, MAX_BLOCK_SAMPLES, MAX_PAYLOAD_BYTES, REASONS, UERE_M, AckInfo, Decoded, GpsFields, StreamAckInfo,
+    HEADER_SIZE, MAX_BLOCK_SAMPLES, MAX_COVARIANCE_M2, MAX_PAYLOAD_BYTES, REASONS, UERE_M, AckInfo, Decoded, GpsFields, StreamAckInfo,
     WireError, accel_samples, ack_attachment, attachment, decode, decode_ack, encode_accel, encode_ack, encode_gps,
     encode_status, gps_fields,
 )
@@ -18,7 +18,7 @@ from busride.wire.keys import (
 from busride.wire.schema import SCHEMA_MINOR, MESSAGE_CLASSES, proto_text, schema_for
 
 __all__ = [
-    "HEADER_SIZE", "MAX_BLOCK_SAMPLES", "MAX_PAYLOAD_BYTES", "REASONS", "UERE_M", "AckInfo", "Decoded", "GpsFields",
+    "HEADER_SIZE", "MAX_BLOCK_SAMPLES", "MAX_COVARIANCE_M2", "MAX_PAYLOAD_BYTES", "REASONS", "UERE_M", "AckInfo", "Decoded", "GpsFields",
     "StreamAckInfo", "WireError", "accel_samples", "ack_attachment", "attachment", "decode", "decode_ack",
     "encode_accel", "encode_ack", "encode_gps", "encode_status", "gps_fields", "Header", "HeaderError",
     "unpack_header", "with_resend", "ACK_STREAM", "DATA_STREAMS", "STREAMS", "BadKey", "ack_expr", "ack_key",

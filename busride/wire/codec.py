@@ -40,6 +40,10 @@ MAX_BLOCK_SAMPLES = 15_000
 #: σ_E = σ_N = HDOP × UERE_M, σ_U = 2 σ_E (vertical DOP is typically about twice the horizontal).
 UERE_M = 3.0
 
+#: Largest position variance written (m²): a finite double with room for the ×4 vertical term.
+MAX_COVARIANCE_M2 = 1e300
+_MAX_SIGMA_M = 1e150
+
 META_SEQ, META_BUS, META_SCHEMA, META_HDOP, META_SPEED = "busride.seq", "busride.bus", "busride.schema", "busride.hdop", "busride.speed"
 
 
@@ -128,7 +132,11 @@ def encode_gps(bus_id: str, seq: int, t_ns: int, lat_deg: float, lon_deg: float,
         else:
             meta.append((META_SPEED, repr(float(speed_mps))))
     if math.isfinite(hdop):
-        s2 = (hdop * UERE_M) ** 2
+        # A garbage receiver value (1e154) must still encode — ingest quarantines it by its exact
+        # metadata value (gps_out_of_range) — so the covariance saturates at MAX_COVARIANCE_M2
+        # instead of overflowing; hdop itself travels unchanged in metadata.
+        sigma = abs(hdop) * UERE_M
+        s2 = sigma * sigma if sigma < _MAX_SIGMA_M else MAX_COVARIANCE_M2
         m.position_covariance.extend([s2, 0.0, 0.0, 0.0, s2, 0.0, 0.0, 0.0, 4.0 * s2])
         m.position_covariance_type = LocationFix.APPROXIMATED
         meta.append((META_HDOP, repr(float(hdop))))
