@@ -1,0 +1,601 @@
+"""How many buses one machine carries in real time: router + ingest + archive + pipeline.
+
+    PYTHONPATH=. /work/venv/bin/python bench/bench_fleet.py            # full ramp, ≤ ~10 min
+    PYTHONPATH=. /work/venv/bin/python bench/bench_fleet.py --quick    # ≤ ~2 min
+    PYTHONPATH=. /work/venv/bin/python bench/bench_fleet.py --fleets 300 1000 --seconds 20 --handoff single
+
+Topology (separate processes, loopback TCP only):
+
+    load generator ──put──▶ busride router ──▶ system under test: IngestService (decode, validate,
+    (pre-encoded,            (process)          dedupe, MCAP archive, acks) ─on_message─▶ PipelineStage
+     paced in real time)                        (W_k windowing, FleetMatcher, passes, SQLite store, aggregates)
+
+Each step: a fresh system-under-test (SUT) and load generator; warm-up, then a measured window.
+A step is *sustained* when nothing is lost (every message sent is archived and handed to the
+pipeline, no back-pressure drops, nothing quarantined), the load generator kept its schedule, the
+ingest lag stayed bounded (it did not grow over the window) and the backlog drained within 5 s.
+The ramp stops at the first step that is not sustained; then the latency runs at 50 % and 90 % of
+the largest sustained fleet. Raw limits measured in the same run: Zenoh (same bytes, a plain
+counting subscriber), mcap Writer (same bytes), scipy sosfilt with W_k (same samples).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import queue
+import socket
+import subprocess
+import sys
+import tempfile
+import threading
+import time
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT))
+sys.path.insert(0, str(ROOT / "bench"))
+
+import numpy as np  # noqa: E402
+
+CLK_TCK = os.sysconf("SC_CLK_TCK")
+PAGE = os.sysconf("SC_PAGE_SIZE")
+
+
+# ------------------------------------------------------------------------------------------ utils
+def proc_cpu_s(pid: int | str = "self") -> float:
+    f = open(f"/proc/{pid}/stat").read().rsplit(")", 1)[1].split()
+    return (int(f[11]) + int(f[12])) / CLK_TCK
+
+
+def proc_rss_mb(pid: int | str = "self") -> float:
+    return int(open(f"/proc/{pid}/statm").read().split()[1]) * PAGE / 1e6
+
+
+def free_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+def pct(xs, q) -> float:
+    return float(np.percentile(xs, q)) if len(xs) else float("nan")
+
+
+# -------------------------------------------------------------------------------- load generator
+def role_loadgen(args) -> None:
+    """Publish pre-encoded traffic paced in real time. Prints 'ready', waits for a start time on
+    stdin, then sends, then prints one JSON summary."""
+    import zenoh
+
+    import fleet_traffic as ft
+    from busride import wire
+    from edge.session import client_config
+
+    n, block_s = args.buses, args.block_s
+    acc = ft.AccelTemplates(block_s=block_s)
+    acc.check_splice()
+    net = ft.load_network()
+    traces = ft.make_traces(net)
+    total_s = args.seconds
+    rng = np.random.default_rng(1)
+    trace_of = np.arange(n) % len(traces)
+    phase = np.array([rng.integers(0, max(1, len(traces[k]) - int(total_s) - 2)) for k in trace_of])
+    buses = [ft.bus_id(b) for b in range(n)]
+    kacc = [wire.key(ft.FLEET, b, "accel") for b in buses]
+    kgps = [wire.key(ft.FLEET, b, "gps") for b in buses]
+    slots = 10  # buses are spread over 10 send slots per block period (real buses are not synchronised)
+    groups = [np.arange(g, n, slots) for g in range(slots)]
+    s = zenoh.open(client_config([args.connect]))
+    block = zenoh.CongestionControl.BLOCK
+    print("ready", flush=True)
+    t_start = float(sys.stdin.readline())  # wall-clock second to start at
+    cpu0, sent, nbytes, max_late = proc_cpu_s(), 0, 0, 0.0
+    gps_every = max(1, int(round(1.0 / block_s)))  # 1 Hz GPS
+    k = 0
+    while True:
+        tick_wall = t_start + k * block_s / slots
+        period, g = divmod(k, slots)
+        if (period + 1) * block_s > total_s:
+            break
+        now = time.time()
+        if tick_wall > now:
+            time.sleep(tick_wall - now)
+        else:
+            max_late = max(max_late, now - tick_wall)
+        t_end_ns = int(tick_wall * 1e9)  # the block [t_end - block_s, t_end) is complete now
+        t0_ns = t_end_ns - int(block_s * 1e9)
+        seq = period + 1
+        do_gps = period % gps_every == 0
+        gi = period // gps_every
+        for b in groups[g]:
+            bus = buses[b]
+            p = acc.payload(b + period, bus, seq, t0_ns)
+            s.put(kacc[b], p, attachment=wire.attachment("accel", seq, t0_ns), congestion_control=block)
+            sent += 1
+            nbytes += len(p)
+            if do_gps:
+                tr = traces[trace_of[b]]
+                p = ft.gps_payload(tr, int(phase[b]) + gi, bus, gi + 1, t_end_ns)
+                s.put(kgps[b], p, attachment=wire.attachment("gps", gi + 1, t_end_ns), congestion_control=block)
+                sent += 1
+                nbytes += len(p)
+        k += 1
+    wall = time.time() - t_start
+    cpu = proc_cpu_s() - cpu0
+    s.close()
+    print(json.dumps({"sent": sent, "bytes": nbytes, "cpu_s": cpu, "wall_s": wall, "max_late_s": max_late}), flush=True)
+
+
+# --------------------------------------------------------------------------- raw zenoh counter
+def role_counter(args) -> None:
+    import zenoh
+
+    from edge.session import client_config
+
+    s = zenoh.open(client_config([args.connect]))
+    cnt = [0, 0, 0.0]
+
+    def on(x):
+        cnt[0] += 1
+        cnt[1] += len(x.payload.to_bytes())
+        cnt[2] = time.time()
+
+    sub = s.declare_subscriber("busride/v1/**", on)  # noqa: F841
+    print("ready", flush=True)
+    for _ in sys.stdin:
+        print(json.dumps(cnt), flush=True)
+
+
+# --------------------------------------------------------------------------- system under test
+class Handoff:
+    """Ingest → pipeline hand-off. ``single``: PipelineStage.on_message per message (the plain
+    wiring). ``batch``: messages are collected and handed on with PipelineStage.on_messages at most
+    every ``period_s`` (W_k of all buses' blocks in one sosfilt, all GPS in one matcher push)."""
+
+    def __init__(self, stage, mode: str, period_s: float = 0.1, max_n: int = 5000) -> None:
+        self.stage, self.mode, self.period_s, self.max_n = stage, mode, period_s, max_n
+        self.buf: list = []
+        self.lock = threading.Lock()
+        self.last = time.monotonic()
+        self.busy_s = 0.0
+        self.delivered = 0
+        self.max_event_ns = 0
+        self._stop = threading.Event()
+        if mode == "batch":
+            threading.Thread(target=self._timer, daemon=True).start()
+
+    def on_message(self, m) -> None:
+        self.delivered += 1
+        if m.t_ns > self.max_event_ns:
+            self.max_event_ns = m.t_ns
+        if self.mode == "single":
+            t = time.perf_counter()
+            self.stage.on_message(m)
+            self.busy_s += time.perf_counter() - t
+            return
+        with self.lock:
+            self.buf.append(m)
+            if len(self.buf) >= self.max_n or time.monotonic() - self.last >= self.period_s:
+                self._flush_locked()
+
+    def _flush_locked(self) -> None:
+        self.last = time.monotonic()
+        if not self.buf:
+            return
+        batch, self.buf = self.buf, []
+        t = time.perf_counter()
+        self.stage.on_messages(batch)
+        self.busy_s += time.perf_counter() - t
+
+    def _timer(self) -> None:
+        while not self._stop.wait(self.period_s):
+            with self.lock:
+                if time.monotonic() - self.last >= self.period_s:
+                    self._flush_locked()
+
+    def close(self) -> None:
+        self._stop.set()
+        with self.lock:
+            self._flush_locked()
+
+
+class LatencyStore:
+    """The SegmentStore, plus: when the aggregates of a batch of passes are committed (queryable by
+    the map from now on), record now − t_exit of each of those passes (event time = wall time)."""
+
+    def __init__(self, store) -> None:
+        self._s = store
+        self.pending: list[float] = []
+        self.lat: list[float] = []
+        self.busy_s = 0.0
+
+    def on_passes(self, passes) -> None:
+        self.pending.extend(p.t_exit_s for p in passes)
+
+    def upsert_passes(self, recs):
+        t = time.perf_counter()
+        r = self._s.upsert_passes(recs)
+        self.busy_s += time.perf_counter() - t
+        return r
+
+    def upsert_aggregates(self, recs):
+        t = time.perf_counter()
+        r = self._s.upsert_aggregates(recs)
+        now = time.time()
+        self.busy_s += time.perf_counter() - t
+        self.lat.extend(now - te for te in self.pending)
+        self.pending.clear()
+        return r
+
+    def __getattr__(self, name):
+        return getattr(self._s, name)
+
+
+class Timed:
+    """Wraps one method of an object, adding its wall time (same thread: ≈ CPU) to ``busy_s``."""
+
+    def __init__(self, obj, *names: str) -> None:
+        self.busy_s = 0.0
+        for name in names:
+            f = getattr(obj, name)
+
+            def w(*a, _f=f, **kw):
+                t = time.perf_counter()
+                try:
+                    return _f(*a, **kw)
+                finally:
+                    self.busy_s += time.perf_counter() - t
+            setattr(obj, name, w)
+
+
+def role_sut(args) -> None:
+    import zenoh
+
+    import fleet_traffic as ft
+    from edge.session import client_config
+    from ingest.service import IngestService
+    from pipeline.passes.stage import PipelineStage
+    from storage.archive import ArchiveWriter
+    from storage.segments import SegmentStore
+
+    d = Path(args.dir)
+    rss0 = proc_rss_mb()
+    net = ft.load_network()
+    store = LatencyStore(SegmentStore(d / "segments.db"))
+    stage = PipelineStage(net, None, store, on_passes=store.on_passes)
+    hand = Handoff(stage, args.handoff)
+    archive = ArchiveWriter(d / "archive", compression="zstd")
+    arch_t = Timed(archive, "write", "flush_durable")
+    s = zenoh.open(client_config([args.connect]))
+    svc = IngestService(s, f"busride/v1/{ft.FLEET}/**", archive, on_message=hand.on_message, state_dir=str(d / "state"))
+    ack_t = Timed(svc, "_send_ack")
+    prof = None
+    if args.profile:
+        import cProfile
+
+        prof = cProfile.Profile()
+        run = svc._run
+
+        def prun():
+            prof.enable()
+            try:
+                run()
+            finally:
+                prof.disable()
+        svc._run = prun
+    svc.start()
+    rss_ready = proc_rss_mb()
+    print("ready", flush=True)
+    stop = threading.Event()
+
+    def report():
+        while not stop.is_set():
+            c = svc.stats()["counters"]
+            print(json.dumps({
+                "t": time.time(), "cpu_s": proc_cpu_s(), "rss_mb": proc_rss_mb(), "received": c.get("received", 0),
+                "archived": c.get("archived_accel", 0) + c.get("archived_gps", 0), "queue_full": c.get("queue_full", 0),
+                "queued": c.get("queued", 0), "quarantined": sum(svc.stats()["quarantined"].values()),
+                "delivered": hand.delivered, "max_event_ns": hand.max_event_ns, "passes": stage.stats["passes"],
+                "pipe_s": hand.busy_s, "store_s": store.busy_s, "archive_s": arch_t.busy_s, "ack_s": ack_t.busy_s,
+                "ignored_acks": c.get("ignored_acks", 0), "errors": c.get("on_message_errors", 0),
+                "n_lat": len(store.lat),
+            }), flush=True)
+            stop.wait(0.5)
+
+    threading.Thread(target=report, daemon=True).start()
+    sys.stdin.readline()  # "stop"
+    stop.set()
+    svc.stop()
+    hand.close()
+    c = svc.stats()["counters"]
+    out = {"final": True, "rss_base_mb": rss0, "rss_ready_mb": rss_ready, "rss_mb": proc_rss_mb(),
+           "archived": c.get("archived_accel", 0) + c.get("archived_gps", 0), "delivered": hand.delivered,
+           "queue_full": c.get("queue_full", 0), "quarantined": svc.stats()["quarantined"], "passes": stage.stats["passes"],
+           "lat": store.lat, "matcher": dict(stage.matcher.stats),
+           "archive_mb": sum(f.stat().st_size for f in (d / "archive").glob("*.mcap")) / 1e6}
+    if prof is not None:
+        import io
+        import pstats
+
+        buf = io.StringIO()
+        pstats.Stats(prof, stream=buf).sort_stats("tottime").print_stats(18)
+        out["profile"] = buf.getvalue()
+    print(json.dumps(out), flush=True)
+    s.close()
+
+
+# ---------------------------------------------------------------------------------- orchestrator
+def _spawn(role: str, *extra: str) -> subprocess.Popen:
+    env = dict(os.environ, PYTHONPATH=str(ROOT))
+    p = subprocess.Popen([sys.executable, __file__, "--role", role, *extra], stdin=subprocess.PIPE, stdout=subprocess.PIPE,
+                         text=True, env=env)
+    line = p.stdout.readline()
+    if line.strip() != "ready":
+        p.kill()
+        raise RuntimeError(f"{role} did not start: {line!r}")
+    return p
+
+
+def _reader(p: subprocess.Popen) -> queue.Queue:
+    q: queue.Queue = queue.Queue()
+
+    def run():
+        for line in p.stdout:
+            q.put(json.loads(line))
+        q.put(None)
+    threading.Thread(target=run, daemon=True).start()
+    return q
+
+
+def run_step(ep: str, router_pid: int, n: int, seconds: float, warm: float, block_s: float, handoff: str,
+             profile: bool = False) -> dict:
+    with tempfile.TemporaryDirectory(prefix="bench-fleet-") as td:
+        sut = _spawn("sut", "--connect", ep, "--dir", td, "--handoff", handoff, *(["--profile"] if profile else []))
+        sq = _reader(sut)
+        gen = _spawn("loadgen", "--connect", ep, "--buses", str(n), "--seconds", str(warm + seconds), "--block-s", str(block_s))
+        time.sleep(1.0)  # let the subscriber / publisher interest settle
+        t_start = float(int(time.time()) + 1)
+        gen.stdin.write(f"{t_start}\n")
+        gen.stdin.flush()
+        r_cpu0 = proc_cpu_s(router_pid)
+        reports = []
+        gsum = None
+        gq = _reader(gen)
+        while gsum is None:
+            try:
+                gsum = gq.get(timeout=0.05)
+            except queue.Empty:
+                pass
+            while not sq.empty():
+                reports.append(sq.get())
+            if time.time() > t_start + warm + seconds + 120:
+                raise RuntimeError("load generator did not finish")
+        t_gen_end = time.time()
+        r_cpu = proc_cpu_s(router_pid) - r_cpu0
+        drained_at = None
+        while time.time() < t_gen_end + 15:  # drain: wait until everything sent is archived
+            try:
+                r = sq.get(timeout=1.0)
+            except queue.Empty:
+                continue
+            reports.append(r)
+            if r["archived"] + r["queue_full"] + r["quarantined"] >= gsum["sent"] and r["delivered"] >= r["archived"]:
+                drained_at = r["t"]
+                break
+        sut.stdin.write("stop\n")
+        sut.stdin.flush()
+        final = None
+        while final is None:
+            r = sq.get(timeout=60)
+            if r is None:
+                raise RuntimeError("SUT died")
+            if r.get("final"):
+                final = r
+        sut.wait(30)
+        gen.wait(30)
+    # measured window: [t_start + warm, end of sending]
+    win = [r for r in reports if t_start + warm <= r["t"] <= t_gen_end]
+    a, b = win[0], win[-1]
+    wall = b["t"] - a["t"]
+    lag = [r["t"] - r["max_event_ns"] / 1e9 for r in win if r["max_event_ns"]]  # newest event handed to the pipeline, behind real time
+    half = len(lag) // 2
+    lat = np.array(final["lat"])
+    sent = gsum["sent"]
+    lost = sent - final["archived"]
+    res = {
+        "buses": n, "sent": sent, "archived": final["archived"], "delivered": final["delivered"], "lost": lost,
+        "queue_full": final["queue_full"], "quarantined": sum(final["quarantined"].values()),
+        "gen_cpu_core": gsum["cpu_s"] / gsum["wall_s"], "gen_max_late_s": gsum["max_late_s"],
+        "router_cpu_core": r_cpu / (t_gen_end - t_start),
+        "sut_cpu_core": (b["cpu_s"] - a["cpu_s"]) / wall,
+        "rss_mb": b["rss_mb"], "rss_ready_mb": final["rss_ready_mb"],
+        "lag_p50_s": pct(lag, 50), "lag_max_s": max(lag) if lag else float("nan"),
+        "lag_growth_s": (np.mean(lag[half:]) - np.mean(lag[:half])) if half else 0.0,
+        "drain_s": (drained_at - t_gen_end) if drained_at else float("inf"),
+        "msgs_per_s": (b["archived"] - a["archived"]) / wall, "mb_per_s": gsum["bytes"] / gsum["wall_s"] / 1e6,
+        "share": {k: (b[k] - a[k]) / wall for k in ("pipe_s", "store_s", "archive_s", "ack_s")},
+        "passes": final["passes"], "lat_n": int(len(lat)),
+        "lat_p50_s": pct(lat, 50), "lat_p99_s": pct(lat, 99), "archive_mb": final["archive_mb"],
+        "matcher": final["matcher"], "profile": final.get("profile"),
+    }
+    res["sustained"] = bool(lost == 0 and res["queue_full"] == 0 and res["quarantined"] == 0 and final["delivered"] >= final["archived"]
+                            and res["gen_max_late_s"] < 0.5 and res["lag_growth_s"] < 0.5 and res["drain_s"] <= 5.0)
+    return res
+
+
+def raw_limits(ep: str, block_s: float, n_buses: int = 1000, seconds: float = 6.0) -> dict:
+    """Raw ceilings on the same bytes/samples, in bus-equivalents (messages per bus-second = 1/block_s + 1)."""
+    import fleet_traffic as ft
+    from mcap.writer import CompressionType, Writer
+    from scipy.signal import sosfilt
+
+    from busride import wire
+    from pipeline.science.wk import wk_sos
+
+    per_bus = 1.0 / block_s + 1.0
+    out = {}
+    # 1. Zenoh: the load generator unpaced (--seconds of traffic as fast as it can), a plain counting subscriber
+    cnt = _spawn("counter", "--connect", ep)
+    gen = _spawn("loadgen", "--connect", ep, "--buses", str(n_buses), "--seconds", str(seconds), "--block-s", str(block_s))
+    time.sleep(1.0)
+    t0 = time.time()
+    gen.stdin.write(f"{t0 - 3600}\n")  # a start time in the past: no pacing, as fast as possible
+    gen.stdin.flush()
+    gsum = json.loads(gen.stdout.readline())
+    time.sleep(1.0)
+    cnt.stdin.write("\n")
+    cnt.stdin.flush()
+    got, nbytes, t_last = json.loads(cnt.stdout.readline())
+    cnt.kill()
+    gen.wait(10)
+    dt = t_last - t0
+    out["zenoh"] = {"msgs_per_s": got / dt, "mb_per_s": nbytes / dt / 1e6, "received": got, "sent": gsum["sent"],
+                    "gen_cpu_per_msg_us": gsum["cpu_s"] / gsum["sent"] * 1e6, "buses": got / dt / per_bus}
+    # 2. raw MCAP write of the same bytes
+    acc = ft.AccelTemplates(block_s=block_s)
+    net = ft.load_network()
+    tr = ft.make_traces(net, seeds=1)
+    msgs = []
+    t_ns = 1_700_000_000_000_000_000
+    for sec in range(4):
+        for b in range(n_buses):
+            bus = ft.bus_id(b)
+            msgs.append((wire.key(ft.FLEET, bus, "accel"), "accel", sec + 1, acc.payload(b + sec, bus, sec + 1, t_ns + sec * 10**9)))
+            msgs.append((wire.key(ft.FLEET, bus, "gps"), "gps", sec + 1, ft.gps_payload(tr[b % len(tr)], sec, bus, sec + 1, t_ns + sec * 10**9)))
+    with tempfile.TemporaryDirectory() as td:
+        t = time.perf_counter()
+        with open(Path(td) / "raw.mcap", "wb") as f:
+            w = Writer(f, chunk_size=128 * 1024, compression=CompressionType.ZSTD)
+            w.start()
+            sch = {st: w.register_schema(*wire.schema_for(st)) for st in ("accel", "gps")}
+            ch = {}
+            for key, st, seq, p in msgs:
+                c = ch.get(key)
+                if c is None:
+                    c = ch[key] = w.register_channel("/" + key, "protobuf", sch[st])
+                w.add_message(c, t_ns, p, t_ns, seq)
+            w.finish()
+        dt = time.perf_counter() - t
+    # the accel/gps mix here is 1:1 (1 s blocks); reweight to per_bus messages of the run's mix
+    out["mcap"] = {"msgs_per_s": len(msgs) / dt, "mb_per_s": sum(len(m[3]) for m in msgs) / dt / 1e6,
+                   "buses": len(msgs) / dt / 2.0 if block_s == 1.0 else len(msgs) / dt / per_bus}
+    # 3. raw sosfilt with the W_k sections over the same samples: all buses' blocks in one call
+    sos = wk_sos(ft.RATE_HZ)
+    x = np.stack([acc.blocks[b % len(acc.blocks)] for b in range(n_buses)]).astype(np.float64)
+    zi = np.zeros((sos.shape[0], n_buses, 2))
+    t = time.perf_counter()
+    reps = 5
+    for _ in range(reps):
+        _, zi = sosfilt(sos, x, axis=-1, zi=zi)
+    dt = time.perf_counter() - t
+    samples_per_s = reps * x.size / dt
+    out["sosfilt"] = {"msamples_per_s": samples_per_s / 1e6, "buses": samples_per_s / ft.RATE_HZ}
+    return out
+
+
+def _fmt_step(r: dict) -> str:
+    return (f"{r['buses']:>6} {'yes' if r['sustained'] else 'NO':>4} {r['msgs_per_s']:8.0f} {r['lost']:6d} {r['queue_full']:6d} "
+            f"{r['lag_p50_s']:6.2f} {r['lag_growth_s']:+6.2f} {r['drain_s']:6.1f} {r['sut_cpu_core']:5.2f} {r['router_cpu_core']:5.2f} "
+            f"{r['gen_cpu_core']:5.2f} {r['gen_max_late_s']:5.2f} {r['rss_mb']:7.0f} "
+            f"{r['sut_cpu_core'] / r['buses'] * 1e5:7.2f} {(r['rss_mb'] - r['rss_ready_mb']) / r['buses'] * 1e3:7.1f} "
+            f"{r['lat_p50_s']:5.2f} {r['lat_p99_s']:5.2f} {r['passes']:6d}")
+
+
+HEADER = (f"{'buses':>6} {'ok':>4} {'msg/s':>8} {'lost':>6} {'qfull':>6} {'lag50':>6} {'lag+':>6} {'drain':>6} {'sut':>5} "
+          f"{'rtr':>5} {'gen':>5} {'late':>5} {'rss_MB':>7} {'cpu/bus':>7} {'kB/bus':>7} {'l50':>5} {'l99':>5} {'passes':>6}\n"
+          f"{'':>6} {'':>4} {'':>8} {'':>6} {'':>6} {'s':>6} {'s':>6} {'s':>6} {'core':>5} {'core':>5} {'core':>5} {'s':>5} "
+          f"{'':>7} {'1e-5core':>7} {'':>7} {'s':>5} {'s':>5} {'':>6}")
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--role", choices=["sut", "loadgen", "counter"], help=argparse.SUPPRESS)
+    ap.add_argument("--connect", help=argparse.SUPPRESS)
+    ap.add_argument("--dir", help=argparse.SUPPRESS)
+    ap.add_argument("--buses", type=int, default=100, help=argparse.SUPPRESS)
+    ap.add_argument("--profile", action="store_true", help="cProfile the ingest worker thread (ingest + pipeline) at the "
+                    "largest step tried and print its top functions")
+    ap.add_argument("--quick", action="store_true", help="short ramp (100, 1000, 3000 buses, 12 s windows): ≤ ~2 min")
+    ap.add_argument("--fleets", type=int, nargs="+", help="fleet sizes to ramp through (default 100 300 1000 2000 3000 5000 10000)")
+    ap.add_argument("--seconds", type=float, help="measured window per step, s (default 25; --quick 12)")
+    ap.add_argument("--warm", type=float, default=6.0, help="warm-up before the window, s (ingest start hold, matcher lag)")
+    ap.add_argument("--block-s", type=float, default=1.0, help="accel block length, s (edge --block-s; default 1.0)")
+    ap.add_argument("--handoff", choices=["batch", "single"], default="batch",
+                    help="ingest→pipeline hand-off: batch = PipelineStage.on_messages every 0.1 s; single = on_message each")
+    ap.add_argument("--no-latency", action="store_true", help="skip the latency runs at 50 %% and 90 %% of the maximum")
+    ap.add_argument("--no-raw", action="store_true", help="skip the raw-limit baselines")
+    ap.add_argument("--json", help="also write every figure to this JSON file")
+    args = ap.parse_args()
+    if args.role == "loadgen":
+        return role_loadgen(args)
+    if args.role == "counter":
+        return role_counter(args)
+    if args.role == "sut":
+        return role_sut(args)
+
+    fleets = args.fleets or ([100, 1000, 3000] if args.quick else [100, 300, 1000, 2000, 3000, 5000, 10000])
+    seconds = args.seconds or (12.0 if args.quick else 25.0)
+    t_bench = time.time()
+    ep = f"tcp/127.0.0.1:{free_port()}"
+    env = dict(os.environ, PYTHONPATH=str(ROOT))
+    router = subprocess.Popen([sys.executable, "-m", "busride", "-q", "router", "--listen", ep], stdout=subprocess.PIPE, text=True, env=env)
+    router.stdout.readline()
+    results: dict = {"machine": {"cores": os.cpu_count(), "load_avg_at_start": os.getloadavg()}, "block_s": args.block_s,
+                     "handoff": args.handoff, "window_s": seconds, "steps": [], "latency": []}
+    try:
+        print(f"ramp: {fleets} buses, {args.warm:g} s warm-up + {seconds:g} s window each; 750 Hz accel in {args.block_s:g} s blocks "
+              f"+ 1 Hz GPS; hand-off {args.handoff}; {os.cpu_count()} cores, load average {os.getloadavg()[0]:.2f}", flush=True)
+        print(HEADER, flush=True)
+        best = None
+        for i, n in enumerate(fleets):
+            last = i == len(fleets) - 1
+            r = run_step(ep, router.pid, n, seconds, args.warm, args.block_s, args.handoff, profile=args.profile and last)
+            results["steps"].append(r)
+            print(_fmt_step(r), flush=True)
+            if not r["sustained"]:
+                if args.profile and not last:  # profile the saturated step once more
+                    rp = run_step(ep, router.pid, n, min(seconds, 10), args.warm, args.block_s, args.handoff, profile=True)
+                    results["steps"][-1]["profile"] = rp["profile"]
+                break
+            best = r
+        prof = next((s["profile"] for s in reversed(results["steps"]) if s.get("profile")), None)
+        if prof:
+            print("\ncProfile of the ingest worker (ingest + hand-off + pipeline) at the last step, top by own time:\n" + prof)
+        if best is None:
+            print("no step sustained")
+        else:
+            nmax = best["buses"]
+            results["max_buses"] = nmax
+            print(f"\nlargest sustained fleet: {nmax} buses ({best['msgs_per_s']:.0f} msg/s, {best['mb_per_s']:.1f} MB/s payload)")
+            if not args.no_latency:
+                print("\nlatency (bus leaves a segment → its aggregate committed in the store, queryable):")
+                print(HEADER)
+                for frac in (0.5, 0.9):
+                    r = run_step(ep, router.pid, max(10, int(nmax * frac)), seconds, args.warm, args.block_s, args.handoff)
+                    r["fraction"] = frac
+                    results["latency"].append(r)
+                    print(_fmt_step(r) + f"   ({frac:.0%} of max)", flush=True)
+        if not args.no_raw:
+            raw = raw_limits(ep, args.block_s)
+            results["raw"] = raw
+            print("\nraw limits, same bytes / samples (bus-equivalents at this block length):")
+            z, m, f = raw["zenoh"], raw["mcap"], raw["sosfilt"]
+            print(f"  zenoh put→router→plain subscriber: {z['msgs_per_s']:8.0f} msg/s {z['mb_per_s']:6.1f} MB/s → {z['buses']:8.0f} buses "
+                  f"(load generator {z['gen_cpu_per_msg_us']:.1f} µs CPU per message)")
+            print(f"  mcap Writer (zstd, 128 KiB chunks): {m['msgs_per_s']:8.0f} msg/s {m['mb_per_s']:6.1f} MB/s → {m['buses']:8.0f} buses")
+            print(f"  sosfilt W_k, all buses in one call: {f['msamples_per_s']:8.1f} M samples/s       → {f['buses']:8.0f} buses")
+            if best is not None:
+                print(f"  largest sustained fleet {best['buses']} = " + ", ".join(
+                    f"{best['buses'] / raw[k]['buses']:.3f} × {k}" for k in ("zenoh", "mcap", "sosfilt")))
+        print(f"\nbench took {time.time() - t_bench:.0f} s")
+    finally:
+        router.terminate()
+        router.wait(10)
+        if args.json:
+            Path(args.json).write_text(json.dumps(results, indent=1, default=str))
+
+
+if __name__ == "__main__":
+    main()
