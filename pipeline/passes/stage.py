@@ -164,8 +164,11 @@ class PipelineStage:
             t = np.array([f.t_ns / 1e9 for f in g])
             lat, lon = np.array([f.lat_deg for f in g]), np.array([f.lon_deg for f in g])
             spd, hd = np.array([f.speed_mps for f in g]), np.array([f.hdop for f in g])
-            for b in sorted(set(bus)):
-                k = np.array([x == b for x in bus])
+            rows: dict[str, list[int]] = {}  # fixes of each bus, in batch order (one pass: linear in the batch)
+            for i, b in enumerate(bus):
+                rows.setdefault(b, []).append(i)
+            for b in sorted(rows):
+                k = np.array(rows[b])
                 self.windowing.add_gps(b, t[k], spd[k], hd[k], lat[k], lon[k])
             self.stats["messages"] += len(gps)
             crossings = self.matcher.push(bus, t, lat, lon, speed=spd, hdop=hd)

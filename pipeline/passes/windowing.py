@@ -181,7 +181,12 @@ class Windowing:
         """Buffer GPS fixes (arrays or scalars) for pass speed, stops, braking and GPS quality."""
         t = np.atleast_1d(np.asarray(t_s, float))
         nan = np.full(t.shape, np.nan)
-        as_arr = lambda v: nan if v is None else np.broadcast_to(np.asarray(v, float), t.shape).astype(float)  # noqa: E731
+        def as_arr(v: Any) -> np.ndarray:
+            if v is None:
+                return nan
+            a = np.asarray(v, float)
+            # already a float array of the right shape (the batched stage): copy, no broadcast machinery
+            return a.copy() if a.shape == t.shape else np.broadcast_to(a, t.shape).astype(float)
         st = self._bus(bus)
         st.gps_t.append(t)
         st.gps_v.append(as_arr(speed_mps))
