@@ -53,6 +53,9 @@ class GapEvent:
     t_after_ns: int  # event time of the first message after it (0 = unknown)
 
 
+_ACK_SUFFIX = "/" + wire.ACK_STREAM
+
+
 def topic_for(fleet: str, bus: str, stream: str) -> str:
     """MCAP topic of a stream: the Zenoh key with a leading slash (Foxglove's topic convention)."""
     return "/" + wire.key(fleet, bus, stream)
@@ -101,6 +104,7 @@ class IngestService:
         queue_size: int = 20_000,
         advanced: bool = True,
         ingest_id: str = "ingest",
+        state_save_s: float | None = None,
     ) -> None:
         self.session = session
         self.key_expr = key_expr
@@ -115,11 +119,24 @@ class IngestService:
         self.max_buffer = max_buffer
         self.advanced = advanced
         self.ingest_id = ingest_id
+        # The dedupe state file is rewritten whole (O(streams)); at thousands of buses that costs more
+        # than everything else ingest does. It may lag the archive safely (start-up re-scans the
+        # archive from the file open at the last save), so a large fleet can save it less often than
+        # it flushes. None = after every durable flush (the default, as before).
+        self.state_save_ns = None if state_save_s is None else int(state_save_s * 1e9)
+        self._last_state_save = -(1 << 62)
         self.counters: Counter[str] = Counter()
         self.quarantined: Counter[str] = Counter()
         self.gap_events: list[GapEvent] = []
         self._queue: queue.Queue = queue.Queue(maxsize=queue_size)
         self._queue_full = 0  # incremented on Zenoh's thread
+        self._acks_ignored = 0  # likewise
+        # Acks are put by their own thread: a BLOCKing put on the worker stalled it whenever the
+        # router was busy pushing data back at us (bench/bench_fleet.py: 0.9 ms per ack, the worker
+        # idle, samples dropped on the full queue). Order is kept (one FIFO, one sender) and an ack
+        # is still only queued after the durable flush that it confirms.
+        self._ack_q: queue.Queue = queue.Queue()
+        self._ack_thread: threading.Thread | None = None
         self._stop = threading.Event()
         self._worker: threading.Thread | None = None
         self._subs: list[Any] = []
@@ -143,6 +160,8 @@ class IngestService:
         self._worker = threading.Thread(target=self._run, name="ingest-worker", daemon=True)
         self._worker.start()
         if self.session is not None:
+            self._ack_thread = threading.Thread(target=self._ack_sender, name="ingest-acks", daemon=True)
+            self._ack_thread.start()
             self._subscribe()
         return self
 
@@ -185,6 +204,10 @@ class IngestService:
             self._drain_queue()
             self._start_held()
             self._flush()
+        if self._ack_thread is not None:  # the final acks are queued: send them, then stop the sender
+            self._ack_q.put(None)
+            self._ack_thread.join(30.0)
+            self._ack_thread = None
         if close_archive:
             self.archive.close()
             self.state.save(self._archive_mark())
@@ -198,6 +221,7 @@ class IngestService:
     def stats(self) -> dict[str, Any]:
         c = dict(self.counters)
         c["queue_full"] = self._queue_full
+        c["ignored_acks"] = c.get("ignored_acks", 0) + self._acks_ignored
         c["queued"] = self._queue.qsize()
         return {"counters": c, "quarantined": dict(self.quarantined), "gaps": len(self.gap_events),
                 "streams": len(self.state.streams)}
@@ -207,8 +231,16 @@ class IngestService:
     def _on_sample(self, sample: Any) -> None:
         """Zenoh callback: copy out the bytes, enqueue, return. Never raises, never blocks long."""
         try:
+            key = str(sample.key_expr)
+            if key.endswith(_ACK_SUFFIX):
+                # our own confirmations (and other shards') match the fleet expression too. Drop them
+                # here, not in the worker: an ack we put is delivered to this callback *inside our own
+                # put()* on the worker thread, and queueing it there made the worker wait on its own
+                # full queue (2 ms per ack) — the fleet-size ceiling in bench/bench_fleet.py.
+                self._acks_ignored += 1
+                return
             att = sample.attachment
-            item = (str(sample.key_expr), sample.payload.to_bytes(), None if att is None else att.to_bytes(), self.clock())
+            item = (key, sample.payload.to_bytes(), None if att is None else att.to_bytes(), self.clock())
         except Exception:
             self.counters["sample_copy_errors"] += 1
             return
@@ -461,7 +493,10 @@ class IngestService:
         if self.archive.written == self.archive.durable and not self._pending:
             return
         self.archive.flush_durable()
-        self.state.save(self._archive_mark())
+        mono = time.monotonic_ns()
+        if self.state_save_ns is None or mono - self._last_state_save >= self.state_save_ns:
+            self.state.save(self._archive_mark())
+            self._last_state_save = mono
         self.counters["flushes"] += 1
         pending, self._pending = self._pending, defaultdict(dict)
         now = self.clock()
@@ -477,6 +512,19 @@ class IngestService:
         self.counters["acks_sent"] += 1
         if self.session is None:
             return
+        if self._ack_thread is not None:
+            self._ack_q.put((fleet, bus, payload, now_ns))
+            return
+        self._put_ack(fleet, bus, payload, now_ns)
+
+    def _ack_sender(self) -> None:
+        while True:
+            item = self._ack_q.get()
+            if item is None:
+                return
+            self._put_ack(*item)
+
+    def _put_ack(self, fleet: str, bus: str, payload: bytes, now_ns: int) -> None:
         import zenoh
 
         try:
