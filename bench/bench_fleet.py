@@ -162,6 +162,8 @@ class Handoff:
         self.busy_s = 0.0
         self.delivered = 0
         self.max_event_ns = 0
+        self.batch_wall = 0.0  # wall time the message that completed the current batch's oldest entry arrived
+        self.first_mono = time.monotonic()
         self._stop = threading.Event()
         if mode == "batch":
             threading.Thread(target=self._timer, daemon=True).start()
@@ -171,11 +173,14 @@ class Handoff:
         if m.t_ns > self.max_event_ns:
             self.max_event_ns = m.t_ns
         if self.mode == "single":
+            self.batch_wall = time.time()
             t = time.perf_counter()
             self.stage.on_message(m)
             self.busy_s += time.perf_counter() - t
             return
         with self.lock:
+            if not self.buf:
+                self.first_mono = time.monotonic()
             self.buf.append(m)
             if len(self.buf) >= self.max_n or time.monotonic() - self.last >= self.period_s:
                 self._flush_locked()
@@ -186,6 +191,7 @@ class Handoff:
             return
         batch, self.buf = self.buf, []
         t = time.perf_counter()
+        self.batch_wall = time.time() - (time.monotonic() - self.first_mono)  # when the batch's first message arrived
         self.stage.on_messages(batch)
         self.busy_s += time.perf_counter() - t
 
@@ -209,6 +215,8 @@ class LatencyStore:
         self._s = store
         self.pending: list[float] = []
         self.lat: list[float] = []
+        self.proc: list[float] = []  # commit − arrival at the hand-off of the batch that completed the pass
+        self.hand = None
         self.busy_s = 0.0
 
     def on_passes(self, passes) -> None:
@@ -226,6 +234,8 @@ class LatencyStore:
         now = time.time()
         self.busy_s += time.perf_counter() - t
         self.lat.extend(now - te for te in self.pending)
+        if self.hand is not None:
+            self.proc.extend([now - self.hand.batch_wall] * len(self.pending))
         self.pending.clear()
         return r
 
@@ -264,12 +274,21 @@ def role_sut(args) -> None:
     rss0 = proc_rss_mb()
     net = ft.load_network()
     store = LatencyStore(SegmentStore(d / "segments.db"))
-    stage = PipelineStage(net, None, store, on_passes=store.on_passes)
+    mf = None
+    if args.matcher_lag is not None:
+        from pipeline.matching import FleetMatcher
+
+        mf = lambda n: FleetMatcher(n, lag_s=args.matcher_lag)  # noqa: E731
+    stage = PipelineStage(net, None, store, matcher_factory=mf, on_passes=store.on_passes)
+    if args.retain_s is not None:
+        stage.windowing.retain_s = args.retain_s
     hand = Handoff(stage, args.handoff)
+    store.hand = hand
     archive = ArchiveWriter(d / "archive", compression="zstd")
     arch_t = Timed(archive, "write", "flush_durable")
     s = zenoh.open(client_config([args.connect]))
-    svc = IngestService(s, f"busride/v1/{ft.FLEET}/**", archive, on_message=hand.on_message, state_dir=str(d / "state"))
+    kw = {} if args.state_save_s is None else {"state_save_s": args.state_save_s}
+    svc = IngestService(s, f"busride/v1/{ft.FLEET}/**", archive, on_message=hand.on_message, state_dir=str(d / "state"), **kw)
     ack_t = Timed(svc, "_send_ack")
     prof = None
     if args.profile:
@@ -313,7 +332,7 @@ def role_sut(args) -> None:
     out = {"final": True, "rss_base_mb": rss0, "rss_ready_mb": rss_ready, "rss_mb": proc_rss_mb(),
            "archived": c.get("archived_accel", 0) + c.get("archived_gps", 0), "delivered": hand.delivered,
            "queue_full": c.get("queue_full", 0), "quarantined": svc.stats()["quarantined"], "passes": stage.stats["passes"],
-           "lat": store.lat, "matcher": dict(stage.matcher.stats),
+           "lat": store.lat, "proc": store.proc, "matcher": dict(stage.matcher.stats),
            "archive_mb": sum(f.stat().st_size for f in (d / "archive").glob("*.mcap")) / 1e6}
     if prof is not None:
         import io
@@ -349,10 +368,13 @@ def _reader(p: subprocess.Popen) -> queue.Queue:
     return q
 
 
+SUT_OPTS: list[str] = []  # options the orchestrator passes through to the system under test
+
+
 def run_step(ep: str, router_pid: int, n: int, seconds: float, warm: float, block_s: float, handoff: str,
              profile: bool = False) -> dict:
     with tempfile.TemporaryDirectory(prefix="bench-fleet-") as td:
-        sut = _spawn("sut", "--connect", ep, "--dir", td, "--handoff", handoff, *(["--profile"] if profile else []))
+        sut = _spawn("sut", "--connect", ep, "--dir", td, "--handoff", handoff, *(["--profile"] if profile else []), *SUT_OPTS)
         sq = _reader(sut)
         gen = _spawn("loadgen", "--connect", ep, "--buses", str(n), "--seconds", str(warm + seconds), "--block-s", str(block_s))
         time.sleep(1.0)  # let the subscriber / publisher interest settle
@@ -417,7 +439,9 @@ def run_step(ep: str, router_pid: int, n: int, seconds: float, warm: float, bloc
         "msgs_per_s": (b["archived"] - a["archived"]) / wall, "mb_per_s": gsum["bytes"] / gsum["wall_s"] / 1e6,
         "share": {k: (b[k] - a[k]) / wall for k in ("pipe_s", "store_s", "archive_s", "ack_s")},
         "passes": final["passes"], "lat_n": int(len(lat)),
-        "lat_p50_s": pct(lat, 50), "lat_p99_s": pct(lat, 99), "archive_mb": final["archive_mb"],
+        "lat_p50_s": pct(lat, 50), "lat_p90_s": pct(lat, 90), "lat_p99_s": pct(lat, 99),
+        "lat_le5_frac": float(np.mean(lat <= 5.0)) if len(lat) else float("nan"),
+        "proc_p50_s": pct(final["proc"], 50), "proc_p99_s": pct(final["proc"], 99), "archive_mb": final["archive_mb"],
         "matcher": final["matcher"], "profile": final.get("profile"),
     }
     res["sustained"] = bool(lost == 0 and res["queue_full"] == 0 and res["quarantined"] == 0 and final["delivered"] >= final["archived"]
@@ -524,6 +548,14 @@ def main() -> None:
     ap.add_argument("--block-s", type=float, default=1.0, help="accel block length, s (edge --block-s; default 1.0)")
     ap.add_argument("--handoff", choices=["batch", "single"], default="batch",
                     help="ingest→pipeline hand-off: batch = PipelineStage.on_messages every 0.1 s; single = on_message each")
+    ap.add_argument("--state-save-s", type=float, default=None,
+                    help="IngestService(state_save_s=…): rewrite the dedupe state file at most this often "
+                         "(default: after every 0.5 s durable flush, ingest's default)")
+    ap.add_argument("--retain-s", type=float, default=None,
+                    help="Windowing.retain_s, the seconds of per-sample prefix sums kept per bus (default: the pipeline's 300)")
+    ap.add_argument("--matcher-lag", type=int, default=None,
+                    help="FleetMatcher lag in fixes (default: the matcher's 4): the latency/accuracy trade-off")
+    ap.add_argument("--no-refine", action="store_true", help="no bisection step between the last sustained and the first failed size")
     ap.add_argument("--no-latency", action="store_true", help="skip the latency runs at 50 %% and 90 %% of the maximum")
     ap.add_argument("--no-raw", action="store_true", help="skip the raw-limit baselines")
     ap.add_argument("--json", help="also write every figure to this JSON file")
@@ -535,6 +567,12 @@ def main() -> None:
     if args.role == "sut":
         return role_sut(args)
 
+    if args.state_save_s is not None:
+        SUT_OPTS.extend(["--state-save-s", str(args.state_save_s)])
+    if args.matcher_lag is not None:
+        SUT_OPTS.extend(["--matcher-lag", str(args.matcher_lag)])
+    if args.retain_s is not None:
+        SUT_OPTS.extend(["--retain-s", str(args.retain_s)])
     fleets = args.fleets or ([100, 1000, 3000] if args.quick else [100, 300, 1000, 2000, 3000, 5000, 10000])
     seconds = args.seconds or (12.0 if args.quick else 25.0)
     t_bench = time.time()
@@ -554,6 +592,13 @@ def main() -> None:
             r = run_step(ep, router.pid, n, seconds, args.warm, args.block_s, args.handoff, profile=args.profile and last)
             results["steps"].append(r)
             print(_fmt_step(r), flush=True)
+            if not r["sustained"] and best is not None and not args.no_refine and n > 1.3 * best["buses"]:
+                mid = int(round((n * best["buses"]) ** 0.5 / 50.0) * 50)  # one bisection step (geometric mean)
+                rm = run_step(ep, router.pid, mid, seconds, args.warm, args.block_s, args.handoff)
+                results["steps"].append(rm)
+                print(_fmt_step(rm) + "   (refinement)", flush=True)
+                if rm["sustained"]:
+                    best = rm
             if not r["sustained"]:
                 if args.profile and not last:  # profile the saturated step once more
                     rp = run_step(ep, router.pid, n, min(seconds, 10), args.warm, args.block_s, args.handoff, profile=True)
@@ -577,6 +622,10 @@ def main() -> None:
                     r["fraction"] = frac
                     results["latency"].append(r)
                     print(_fmt_step(r) + f"   ({frac:.0%} of max)", flush=True)
+                for r in results["latency"]:
+                    print(f"  {r['buses']} buses: bus leaves segment → map p50 {r['lat_p50_s']:.2f} s, p90 {r['lat_p90_s']:.2f} s, "
+                          f"p99 {r['lat_p99_s']:.2f} s ({r['lat_le5_frac']:.0%} within 5 s, {r['lat_n']} passes); of which "
+                          f"hand-off → store committed: p50 {r['proc_p50_s']:.2f} s, p99 {r['proc_p99_s']:.2f} s")
         if not args.no_raw:
             raw = raw_limits(ep, args.block_s)
             results["raw"] = raw
