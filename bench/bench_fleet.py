@@ -124,6 +124,7 @@ def role_loadgen(args) -> None:
         k += 1
     wall = time.time() - t_start
     cpu = proc_cpu_s() - cpu0
+    time.sleep(1.0)  # let the session's last batch leave before closing (close does not wait for it)
     s.close()
     print(json.dumps({"sent": sent, "bytes": nbytes, "cpu_s": cpu, "wall_s": wall, "max_late_s": max_late}), flush=True)
 
