@@ -434,6 +434,7 @@ def run_step(ep: str, router_pid: int, n: int, seconds: float, warm: float, bloc
         "router_cpu_core": r_cpu / (t_gen_end - t_start),
         "sut_cpu_core": (b["cpu_s"] - a["cpu_s"]) / wall,
         "rss_mb": b["rss_mb"], "rss_ready_mb": final["rss_ready_mb"],
+        "rss_growth_kb_per_bus_s": (b["rss_mb"] - a["rss_mb"]) / wall / n * 1e3,
         "lag_p50_s": pct(lag, 50), "lag_max_s": max(lag) if lag else float("nan"),
         "lag_growth_s": (np.mean(lag[half:]) - np.mean(lag[:half])) if half else 0.0,
         "drain_s": (drained_at - t_gen_end) if drained_at else float("inf"),
@@ -606,6 +607,8 @@ def main() -> None:
                     results["steps"][-1]["profile"] = rp["profile"]
                 break
             best = r
+        print("\nSUT memory growth during the window (kB per bus per second of traffic): "
+              + ", ".join(f"{s['buses']}: {s['rss_growth_kb_per_bus_s']:.1f}" for s in results["steps"]), flush=True)
         prof = next((s["profile"] for s in reversed(results["steps"]) if s.get("profile")), None)
         if prof:
             print("\ncProfile of the ingest worker (ingest + hand-off + pipeline) at the last step, top by own time:\n" + prof)
