@@ -543,7 +543,7 @@ def main() -> None:
     ap.add_argument("--buses", type=int, default=100, help=argparse.SUPPRESS)
     ap.add_argument("--profile", action="store_true", help="cProfile the ingest worker thread (ingest + pipeline) at the "
                     "largest step tried and print its top functions")
-    ap.add_argument("--quick", action="store_true", help="short ramp (100, 1000, 3000 buses, 12 s windows): ≤ ~2 min")
+    ap.add_argument("--quick", action="store_true", help="short ramp (300, 1200 buses, 8 s windows, no refinement step): ≤ ~2 min")
     ap.add_argument("--fleets", type=int, nargs="+", help="fleet sizes to ramp through (default 100 300 1000 2000 3000 5000 10000)")
     ap.add_argument("--seconds", type=float, help="measured window per step, s (default 25; --quick 12)")
     ap.add_argument("--warm", type=float, default=6.0, help="warm-up before the window, s (ingest start hold, matcher lag)")
@@ -575,8 +575,11 @@ def main() -> None:
         SUT_OPTS.extend(["--matcher-lag", str(args.matcher_lag)])
     if args.retain_s is not None:
         SUT_OPTS.extend(["--retain-s", str(args.retain_s)])
-    fleets = args.fleets or ([100, 1000, 3000] if args.quick else [100, 300, 1000, 2000, 3000, 5000, 10000])
-    seconds = args.seconds or (12.0 if args.quick else 25.0)
+    fleets = args.fleets or ([300, 1200] if args.quick else [100, 300, 1000, 2000, 3000, 5000, 10000])
+    seconds = args.seconds or (8.0 if args.quick else 25.0)
+    if args.quick:
+        args.no_refine = True
+        args.warm = min(args.warm, 5.0)
     t_bench = time.time()
     ep = f"tcp/127.0.0.1:{free_port()}"
     env = dict(os.environ, PYTHONPATH=str(ROOT))
