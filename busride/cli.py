@@ -17,6 +17,7 @@ from busride.errors import UserError
 
 # Order here is the order in `busride --help`.
 COMMAND_MODULES: list[str] = [
+    "busride.cli_demo",
     "pipeline.science.cli_bri",
     "pipeline.science.cli",
     "edge.cli",

@@ -145,6 +145,13 @@ def _register_replay(subparsers) -> None:
     p.add_argument("--format", choices=("text", "jsonl"), default="text", help="listing format when not publishing (default text)")
     p.add_argument("--wait-s", type=float, default=1.0, help="with --publish: seconds to wait for subscribers before sending (default 1)")
     p.add_argument("--linger-s", type=float, default=1.0, help="with --publish: seconds to keep the session open after the last put (default 1)")
+    pipe = p.add_argument_group("re-process through the pipeline in-process (--pipeline)")
+    pipe.add_argument("--pipeline", action="store_true",
+                      help="feed the archived messages to the pipeline and write a segment store (same result as live)")
+    pipe.add_argument("--network", metavar="NET", help="with --pipeline: the NET file the live run used")
+    pipe.add_argument("--store", metavar="DB", help="with --pipeline: segment store to write (SQLite; must not exist yet)")
+    pipe.add_argument("--calibration", metavar="FILE", help="with --pipeline: calibration table JSON (default: paper Table 8)")
+    pipe.add_argument("--map-out", metavar="DIR", help="with --pipeline: also write the map (GeoJSON + HTML) here")
     p.set_defaults(func=_cmd_replay)
 
 
@@ -162,6 +169,12 @@ def _cmd_replay(args: argparse.Namespace) -> int:
         raise UserError(f"--speed must be positive, got {args.speed}")
     f = ReplayFilter(from_ns=parse_time(args.from_, "--from") if args.from_ else None,
                      to_ns=parse_time(args.to, "--to") if args.to else None, buses=args.bus, streams=args.stream)
+    if args.pipeline:
+        if args.publish:
+            raise UserError("--pipeline and --publish are alternatives: re-process in-process, or publish over Zenoh")
+        from busride.reprocess import run_replay_pipeline  # wiring lives in busride, not in ingest
+
+        return run_replay_pipeline(args, files, f)
     if args.publish:
         from ingest.zconf import open_session
 

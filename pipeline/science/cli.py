@@ -222,10 +222,7 @@ def _cmd_calibrate(args: argparse.Namespace) -> int:
 def _model_calibration(args: argparse.Namespace):
     from tqdm import tqdm
 
-    from pipeline.science import iso8608
-    from pipeline.science.calibration import fit_table
-    from pipeline.science.iri import interval_edges, iri_intervals
-    from pipeline.science.quarter_bus import bri_batch
+    from pipeline.science.calibration_model import derive_model_table
 
     if args.profiles < 1:
         raise UserError(f"--profiles must be ≥ 1, got {args.profiles}")
@@ -236,39 +233,19 @@ def _model_calibration(args: argparse.Namespace):
     if args.length + 1e-9 < args.interval:
         raise UserError(f"--length {args.length:g} m is shorter than one {args.interval:g} m interval")
     speeds = _speeds(args.speeds)
+    from pipeline.science import iso8608
     try:
-        lo, hi = iso8608.gd_range(args.class_range)
+        iso8608.gd_range(args.class_range)
     except ValueError as exc:
         raise UserError(f"--class-range: {exc}") from None
     params = _params(args.params)
-    rng = np.random.default_rng(args.seed)
-    gd = np.exp(rng.uniform(np.log(lo), np.log(hi), size=args.profiles))     # log-uniform G_d(n0)
-    chunk = max(1, min(args.profiles, 16))
-    bri_all, iri_all = [], []
     with tqdm(total=args.profiles * len(speeds), desc="calibrate", unit="run", file=sys.stderr, disable=None) as bar:
-        for s in range(0, args.profiles, chunk):
-            elev = iso8608.generate_profile(args.length, args.dx, gd_n0=gd[s:s + chunk], waviness=args.waviness,
-                                            seed=rng, count=len(gd[s:s + chunk]))
-            length = (elev.shape[1] - 1) * args.dx
-            edges = interval_edges(length, args.interval)
-            full = np.diff(edges) >= args.interval - 1e-9         # fit on whole intervals only
-            iri = np.array([[iv.iri_m_per_km for iv in iri_intervals(e, args.dx, args.interval).intervals] for e in elev])
-            for j, v in enumerate(speeds):
-                bri = bri_batch(elev, args.dx, np.array([v / 3.6]), edges, args.fs, params)[:, 0, :]
-                bri_all.append((np.full(bri[:, full].shape, v), bri[:, full], iri[:, full]))
-                bar.update(elev.shape[0])
-    v = np.concatenate([b[0].ravel() for b in bri_all])
-    bri = np.concatenate([b[1].ravel() for b in bri_all])
-    iri = np.concatenate([b[2].ravel() for b in bri_all])
-    try:
-        return fit_table(bri, iri, v, speeds, bin_width_kmh=_bin_width(speeds), interval_m=args.interval,
-                         source=(f"busride calibrate: quarter-bus ({params.name}) over {args.profiles} ISO 8608 profiles, "
-                                 f"classes {args.class_range}, w={args.waviness:g}, {args.length:g} m, dx={args.dx:g} m, "
-                                 f"seed {args.seed}, fs={args.fs:g} Hz"),
-                         bus_type=params.name)
-    except ValueError as exc:
-        raise UserError(f"{exc}: {args.profiles} profile(s) × {int(len(bri) / max(len(speeds), 1))} interval(s) per "
-                        f"speed; raise --profiles or --length") from None
+        try:
+            return derive_model_table(profiles=args.profiles, length_m=args.length, class_range=args.class_range,
+                                      waviness=args.waviness, speeds_kmh=speeds, seed=args.seed, dx_m=args.dx,
+                                      interval_m=args.interval, fs_hz=args.fs, params=params, progress=bar.update)
+        except ValueError as exc:
+            raise UserError(str(exc)) from None
 
 
 def _bin_width(speeds: list[float]) -> float:
