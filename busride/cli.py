@@ -17,6 +17,7 @@ from busride.errors import UserError
 
 # Order here is the order in `busride --help`.
 COMMAND_MODULES: list[str] = [
+    "pipeline.network.cli",
 ]
 
 

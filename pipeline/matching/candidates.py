@@ -31,6 +31,21 @@ class CandidateIndex:
         self.piece = np.concatenate(piece)
         self.tree = cKDTree(self.xy)
         self.n_pieces = np.diff(seg.sec_ptr) - 1
+        # unit direction of every polyline piece (global vertex index -> piece starting there)
+        d = np.diff(seg.sec_xy, axis=0, append=seg.sec_xy[-1:])
+        n = np.hypot(d[:, 0], d[:, 1])
+        self.piece_dir = d / np.where(n > 0, n, 1.0)[:, None]
+        # a monotone global chainage to find the piece of (section, offset) with one searchsorted
+        self.base = np.concatenate([[0.0], np.cumsum(seg.sec_length + 1.0)[:-1]])
+        self.gcum = seg.sec_cum + np.repeat(self.base, np.diff(seg.sec_ptr))
+
+    def direction(self, sec: np.ndarray, off: np.ndarray) -> np.ndarray:
+        """Unit travel direction (..., 2) of section ``sec`` at chainage ``off``."""
+        seg = self.seg
+        g = self.base[sec] + np.clip(off, 0.0, seg.sec_length[sec])
+        i = np.searchsorted(self.gcum, g, side="right") - 1
+        i = np.clip(i, seg.sec_ptr[sec], np.maximum(seg.sec_ptr[sec + 1] - 2, seg.sec_ptr[sec]))
+        return self.piece_dir[i]
 
     def query(self, q: np.ndarray, radius_m: float, k: int | None = None, max_cand: int = 8):
         """Best candidates per fix: arrays (Q, max_cand*2) of section, chainage, distance (inf = none)."""

@@ -46,6 +46,7 @@ class MatchConfig:
     back_tol_m: float = 30.0
     uturn_penalty_m: float = 60.0
     off_route_penalty: float = 3.0
+    heading_weight: float = 2.0     # nats for driving against a candidate road's direction
     stand_speed_mps: float = 0.5
     stand_window: int = 10          # fixes in the standstill test; 0 disables the hold
     max_outliers: int = 4
@@ -275,6 +276,22 @@ class FleetMatcher:
             r = self.route[b]
             on = np.where((r >= 0)[:, None], self._route_masks[np.maximum(r, 0)[:, None], sec], True)
             loge = loge - np.where(on, 0.0, cfg.off_route_penalty)
+        # heading: the motion over the standstill window (several seconds, so GPS noise averages
+        # out) against the road's direction at the candidate; breaks ties at junctions, where
+        # several sections start at the same point, and between the two directions of a road
+        if cfg.heading_weight > 0 and Wn > 0:
+            order = (self.w_n[b][:, None] + np.arange(Wn)[None, :]) % Wn
+            wx = np.take_along_axis(self.w_xy[b], order[:, :, None], 1)
+            nvalid = np.minimum(self.w_n[b], Wn)
+            oldest = wx[np.arange(len(b)), Wn - nvalid]
+            mvec = xy - oldest
+            mlen = np.hypot(mvec[:, 0], mvec[:, 1])
+            use = mlen > 3.0 * sig
+            if use.any():
+                u = mvec[use] / mlen[use, None]
+                dirs = self.index.direction(sec[use], off[use])
+                cosang = np.einsum("qci,qi->qc", dirs, u)
+                loge[use] -= cfg.heading_weight * 0.5 * (1.0 - cosang)
         loge = np.where(np.isfinite(dist), loge, -np.inf)
         H = self.H
         pos = self.nstep[b] % H
