@@ -89,3 +89,16 @@ def test_real_lta_stops_become_route_stops(sg):
     (route,) = load_routes([SG / "routes" / "73-1.geojson"], sg, stops_lonlat=stops)
     assert route.stops_s is not None and len(route.stops_s) >= 3
     assert np.all(np.diff(route.stops_s) >= 0) and route.stops_s.max() <= route.length_m
+
+
+def test_fleet_on_a_saved_net_file_and_its_routes(tmp_path):
+    """The NET file of `busride network build` (with LTA routes inside) drives the fleet unchanged."""
+    from pipeline.network import Network
+
+    net = load_network(SG / "serangoon_gardens_roads_overpass_2019-06-23.json", routes=[SG / "routes" / "317-1.geojson"])
+    path = tmp_path / "sg.net.npz"
+    net.save(path)
+    view = from_pipeline_network(Network.load(path))
+    sim = FleetSim(view, None, n_buses=1, duration_s=30.0, seed=1)       # routes come from the NET file
+    assert [r.name for r in sim.routes] == list(net.routes)
+    assert sum(1 for _ in sim.records()) > 30
