@@ -72,15 +72,20 @@ def _samples(col: Collector, bus: str) -> np.ndarray:
     return np.concatenate([np.asarray(d.message.samples, np.float32) for d in col.unique(bus, "accel")])
 
 
-def test_many_buses_every_block_once_in_order(router, endpoint, tmp_path, closers):
+@pytest.mark.parametrize("group_commit_s", [0.0, 0.05])
+def test_many_buses_every_block_once_in_order(router, endpoint, tmp_path, closers, group_commit_s):
     col = Collector(endpoint, acking=True)
     closers.append(col.close)
     buses = [f"bus-{i:02d}" for i in range(12)]
-    pub = FleetPublisher([endpoint], "f", tmp_path / "spool", block_s=0.2)
+    pub = FleetPublisher([endpoint], "f", tmp_path / "spool", block_s=0.2, group_commit_s=group_commit_s)
     closers.append(pub.close)
     ticks, data = _fleet_chunks(buses, 6.0)
     for tick in ticks:
-        pub.publish_batch(tick)
+        if group_commit_s:  # record by record, as a real-time caller would; commits are grouped
+            for rec in tick:
+                pub.publish(rec)
+        else:
+            pub.publish_batch(tick)
     assert pub.flush(20)
     n_blocks = 30  # 6 s / 0.2 s
     wait_for(lambda: all(len(col.seqs(b, "accel")) == n_blocks for b in buses), 30, "every block")
@@ -159,6 +164,9 @@ def test_spool_full_drops_oldest_and_reports_exact_gaps(endpoint, tmp_path, clos
             assert set(col.seqs("b1", "gps")) | set(range(a, b + 1)) >= set(range(a, b + 1))
     # once a status carrying the gaps is confirmed, the edge forgets them
     wait_for(lambda: not pub.spool.pending_gaps("b1"), 20, "gaps confirmed")
+    # ... and says so: the next statuses are back to ok, without gaps
+    wait_for(lambda: (st := col.unique("b1", "status")) and st[-1].message.state == "ok" and not st[-1].message.gaps,
+             20, "an ok status after the confirmation")
 
 
 def _synthetic_csv(path, seconds, rate=200.0, start_s=1000.0, seed=1, gravity=True):
@@ -222,6 +230,8 @@ def test_edge_restart_continues_seqs_and_resends_unconfirmed(router, endpoint, t
     seqs = col.seqs("b1", "accel")
     assert seqs == list(range(1, len(seqs) + 1))  # contiguous across the crash: no seq skipped or reused
     assert before <= set(seqs)
+    resent = set(col.arrival_seqs("b1", "accel", resend=True))
+    assert resent and resent <= set(seqs)  # the unconfirmed spool of the crashed run went out again
     assert not col.errors  # a seq never came back with different bytes
     blocks = col.unique("b1", "accel")
     t0s = [d.t_ns for d in blocks]
