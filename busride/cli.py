@@ -21,6 +21,7 @@ COMMAND_MODULES: list[str] = [
     "edge.sim.cli",
     "pipeline.science.cli_bri",
     "pipeline.science.cli",
+    "pipeline.network.cli",
 ]
 
 
