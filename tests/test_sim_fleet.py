@@ -165,3 +165,29 @@ def test_bad_parameters_say_what(kw, msg):
 def test_bad_time_scale():
     with pytest.raises(ValueError, match="time-scale"):
         FleetSim(duration_s=10.0, time_scale=-1.0)
+
+
+def test_pipeline_matcher_recovers_the_truth_passes_from_the_simulated_gps():
+    """Cross-check with `pipeline.matching`: the truth's segment ids and bus-clock entry times are
+    what the pipeline sees from the GPS alone (same network object, same ids)."""
+    from pipeline.matching.matcher import FleetMatcher
+
+    sim = FleetSim(n_buses=4, duration_s=300.0, seed=2)
+    fixes = [r for r in sim.records() if isinstance(r, GpsFix)]
+    e = sim.params.epoch_ns
+    m = FleetMatcher(sim.network.source)
+    cr = m.push([f.bus_id for f in fixes], [(f.t_ns - e) / 1e9 for f in fixes], [f.lat_deg for f in fixes],
+                [f.lon_deg for f in fixes], [f.speed_mps for f in fixes], [f.hdop for f in fixes]) + m.flush()
+    by = {}
+    for c in cr:
+        by.setdefault((c.bus_id, c.segment_id), []).append(c.t_enter_s)
+    truth = [r for r in sim.pass_rows() if not r["flags"]]
+    err = []
+    for r in truth:
+        te = (r["t_enter_ns"] - e) / 1e9
+        ts = by.get((r["bus_id"], r["segment_id"]), [])
+        if ts:
+            err.append(min(abs(t - te) for t in ts))
+    assert len(truth) > 40
+    assert len(err) >= 0.9 * len(truth)
+    assert np.median(err) < 1.0
