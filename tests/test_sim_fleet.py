@@ -191,3 +191,17 @@ def test_pipeline_matcher_recovers_the_truth_passes_from_the_simulated_gps():
     assert len(truth) > 40
     assert len(err) >= 0.9 * len(truth)
     assert np.median(err) < 1.0
+
+
+def test_truth_after_a_stop_covers_what_was_generated(tmp_path):
+    sim = FleetSim(n_buses=2, duration_s=600.0, seed=6)
+    n = 0
+    for _ in sim.records():
+        n += 1
+        if n == 400:
+            sim.stop()
+    sim.write_truth(tmp_path)
+    p = json.load(open(tmp_path / "params.json"))
+    assert p["complete"] is False and 0 < p["generated_s"] < 600
+    rows = list(csv.DictReader(open(tmp_path / "passes.csv")))
+    assert rows and max(float(r["t_exit_s"]) for r in rows) <= p["generated_s"] + 1.0

@@ -195,8 +195,7 @@ def run(args) -> int:
             tmp.cleanup()
     if args.truth:
         if stop_reason:
-            log.warning("stopped by %s: ground truth covers the full planned run, not only what was sent", stop_reason[0])
-        sim.time_scale = 0.0
+            log.warning("stopped by %s after %.0f s: the ground truth covers the passes completed by then", stop_reason[0], sim.generated_s)
         sim.write_truth(args.truth)
     log.info("published %d records from %d buses%s", n, args.buses, f" (stopped by {stop_reason[0]})" if stop_reason else "")
     return 0

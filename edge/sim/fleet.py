@@ -121,6 +121,8 @@ class FleetSim:
         self.surface = RoadSurface(params.seed, params.road)
         self._stop = threading.Event()
         self._done = False
+        self._acc: _truth.BriAccumulator | None = None
+        self.generated_s = 0.0
         self.fs_out = float(params.rate_hz)
         self.oversample = oversample_factor(self.fs_out, params.min_internal_hz)
         self.buses = [self._plan(i) for i in range(params.n_buses)]
@@ -225,6 +227,7 @@ class FleetSim:
             block += 1
         self._done = not self._stop.is_set()
         self._complete = k0 >= n_total
+        self.generated_s = k0 / self.fs_out          # bus-clock seconds generated (all buses)
 
     def _fix(self, bus: BusPlan, j: int) -> GpsFix:
         tr = bus.gps
@@ -250,6 +253,8 @@ class FleetSim:
             pp = bus.passes
             bri = self._acc.bri(b)
             for j in range(len(pp.segment_id)):
+                if not np.isfinite(bri[j]):
+                    continue                      # not reached: the run was stopped before this pass ended
                 t0, t1 = float(pp.t_enter[j]), float(pp.t_exit[j])
                 tt = np.linspace(t0, t1, 21)
                 _, vv = bus.profile.at(tt)
@@ -296,8 +301,9 @@ class FleetSim:
         return rows
 
     def write_truth(self, directory: str | Path) -> Path:
-        """Write the ground truth (runs the simulation first if it has not run to the end)."""
-        if not getattr(self, "_complete", False):
+        """Write the ground truth. Runs the simulation first if it never ran; after a stopped run
+        (``stop()``, SIGINT) it covers only the passes completed before the stop."""
+        if getattr(self, "_acc", None) is None:
             self.run()
         d = Path(directory)
         d.mkdir(parents=True, exist_ok=True)
@@ -322,6 +328,7 @@ class FleetSim:
                                               "buses": [{"bus_id": b.bus_id, "route": b.route.name, "start_s": b.start_s} for b in self.buses]})
         _truth.write_json(d / "params.json", {"format": "busride-sim-truth/1", "params": self.params.to_dict(),
                                               "time_scale": self.time_scale, "oversample": self.oversample,
+                                              "complete": bool(getattr(self, "_complete", False)), "generated_s": self.generated_s,
                                               "network": {"name": self.network.name, "epsg": self.network.epsg,
                                                           "fingerprint": self.network.fingerprint,
                                                           "sections": len(self.network.sections)}})
