@@ -17,16 +17,6 @@ from busride.errors import UserError
 
 # Order here is the order in `busride --help`.
 COMMAND_MODULES: list[str] = [
-    "busride.cli_demo",          # demo
-    "edge.cli",                  # router, edge
-    "edge.sim.cli",              # fleet
-    "ingest.cli",                # ingest, replay
-    "storage.archive.cli",       # archive info
-    "pipeline.network.cli",      # network build|info|crosswalk, match
-    "pipeline.passes.cli",       # survey, map, export
-    "pipeline.science.cli_bri",  # bri
-    "pipeline.science.cli",      # iri, ride, profile, calibrate
-] = [
     "busride.cli_demo",
     "pipeline.science.cli_bri",
     "pipeline.science.cli",
