@@ -40,6 +40,11 @@ class AccuracyReport:
         return d
 
 
+def _num(v: Any) -> float:
+    """Stored properties are JSON: a missing estimate is null there."""
+    return float("nan") if v is None else float(v)
+
+
 def read_truth_segments(truth_dir: str | Path) -> dict[str, float]:
     """segment id → true IRI (m/km) from the simulator's ``segments.csv``."""
     out: dict[str, float] = {}
@@ -56,8 +61,8 @@ def compare(mapped: dict[str, dict[str, Any]], truth: dict[str, float], *, calib
     rows = []
     for sid in sorted(set(mapped) & set(truth)):
         p = mapped[sid]
-        est = float(p.get("iri_m_per_km", float("nan")))
-        if not (p.get("passes", 0) >= min_passes and math.isfinite(est)):
+        est = _num(p.get("iri_m_per_km"))
+        if not ((p.get("passes") or 0) >= min_passes and math.isfinite(est)):
             continue
         true = truth[sid]
         rows.append({"segment_id": sid, "passes": int(p["passes"]), "iri_true_m_per_km": true, "iri_map_m_per_km": est,
@@ -88,6 +93,22 @@ def reestimate(passes: Iterable[Any], table: CalibrationTable, min_passes: int) 
         iri, _ = table.iri_from_bri(np.array([p.bri_m_s2]), np.array([p.speed_kmh]))
         if math.isfinite(float(iri[0])):
             by_seg.setdefault(p.segment_id, []).append(float(iri[0]))
+    return {sid: {"iri_m_per_km": float(np.median(v)), "passes": len(v)} for sid, v in by_seg.items() if len(v) >= min_passes}
+
+
+def oracle_from_truth(truth_dir: str | Path, table: CalibrationTable, min_passes: int) -> dict[str, dict[str, Any]]:
+    """Per-segment median IRI from the simulator's *true* per-pass BRI and speed through ``table``:
+    what a perfect pipeline (exact crossings, exact BRI) would map. The gap between this row and
+    the truth is the BRI→IRI regression's own scatter (the same profile for every pass of a
+    segment), which no amount of passes averages away; the gap between it and the map is ours."""
+    by_seg: dict[str, list[float]] = {}
+    with open(Path(truth_dir) / "passes.csv", newline="") as fh:
+        for r in csv.DictReader(fh):
+            if r["flags"]:
+                continue
+            iri, _ = table.iri_from_bri(np.array([float(r["bri_m_s2"])]), np.array([float(r["speed_kmh"])]))
+            if math.isfinite(float(iri[0])):
+                by_seg.setdefault(r["segment_id"], []).append(float(iri[0]))
     return {sid: {"iri_m_per_km": float(np.median(v)), "passes": len(v)} for sid, v in by_seg.items() if len(v) >= min_passes}
 
 

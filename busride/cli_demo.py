@@ -34,7 +34,12 @@ def register(subparsers: argparse._SubParsersAction) -> None:
 
 
 def _cmd_demo(args: argparse.Namespace) -> int:
+    import logging
+
     from busride.demo import DemoOptions, run_demo
+
+    if not args.verbose:  # the demo prints its own story; component INFO lines only with -v
+        logging.getLogger().setLevel(logging.WARNING)
 
     if args.buses < 1:
         raise UserError(f"--buses must be ≥ 1, got {args.buses}")

@@ -126,7 +126,7 @@ def run_demo(opts: DemoOptions, say: Callable[[str], None] = print) -> DemoResul
     params = SimParams(n_buses=opts.buses, duration_s=opts.duration_s, seed=opts.seed, rate_hz=opts.rate_hz,
                        fleet=FLEET, epoch_ns=start_ns)
     sim = FleetSim(sim_net, routes, params=params, time_scale=0.0)
-    say(f"  network: Serangoon Gardens OSM extract (© OpenStreetMap contributors, ODbL), {len(network.segments())} segments; "
+    say(f"  network: Serangoon Gardens OSM extract (© OpenStreetMap contributors, ODbL), {len(network.segments().seg_id)} segments; "
         f"routes: {', '.join(r.name for r in sim.routes)} (LTA DataMall)")
 
     calibration = model_calibration(opts, params.road)
@@ -183,6 +183,8 @@ def run_demo(opts: DemoOptions, say: Callable[[str], None] = print) -> DemoResul
     usable = store.passes(usable_only=True)
     paper = accuracy.reestimate(usable, PAPER_TABLE8, min_passes=5)
     reports.append(accuracy.compare(paper, truth, calibration="paper Table 8 (field, for contrast)", min_passes=5))
+    oracle = accuracy.oracle_from_truth(out / "truth", calibration, min_passes=5)
+    reports.append(accuracy.compare(oracle, truth, calibration="oracle: true BRI, model table", min_passes=5))
     report_text = accuracy.format_report(reports)
     (out / "accuracy.txt").write_text(report_text)
     (out / "accuracy.json").write_text(json.dumps({"reports": [r.summary() for r in reports],
