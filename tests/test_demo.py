@@ -1,0 +1,89 @@
+"""`busride demo` end to end as a real process (router, fleet, ingest, archive, pipeline, map), then
+the archive re-processed through the pipeline: the same store and map as the live run."""
+
+from __future__ import annotations
+
+import csv
+import json
+import math
+import sqlite3
+from pathlib import Path
+
+import pytest
+
+from tests.conftest import run_cli
+
+
+@pytest.fixture(scope="module")
+def demo(tmp_path_factory) -> Path:
+    out = tmp_path_factory.mktemp("demo") / "out"
+    run_cli("demo", "--out", str(out), "--buses", "8", "--duration", "420", "--seed", "3", "--no-progress",
+            "--calibration-profiles", "30", check=True, timeout=900)
+    return out
+
+
+def test_demo_outputs_exist_and_validate(demo: Path):
+    for name in ("archive", "segments.sqlite", "map/map.html", "map/segments.geojson", "priorities.csv",
+                 "priorities.geojson", "passes.csv", "accuracy.txt", "accuracy.json", "truth/segments.csv",
+                 "truth/passes.csv", "truth/params.json", "calibration.json", "summary.json"):
+        assert (demo / name).exists(), name
+    assert list((demo / "archive").glob("*.mcap"))
+
+    fc = json.loads((demo / "map/segments.geojson").read_text())
+    assert fc["type"] == "FeatureCollection" and fc["features"]
+    measured = [f for f in fc["features"] if f["properties"].get("measured")]
+    assert measured, "no segment reached the minimum number of passes"
+    for f in fc["features"]:
+        assert f["geometry"]["type"] == "LineString"
+        for lon, lat in f["geometry"]["coordinates"]:
+            assert 103.8 < lon < 103.9 and 1.3 < lat < 1.4  # Serangoon Gardens, WGS84 lon/lat order
+
+    with open(demo / "priorities.csv", newline="") as fh:
+        rows = list(csv.DictReader(fh))
+    for col in ("segment_id", "road_name", "direction", "chainage_from_m", "chainage_to_m", "length_m", "iri_m_per_km",
+                "iri_ci_low", "iri_ci_high", "lta_class", "passes", "buses", "first_seen", "last_seen", "score", "rank"):
+        assert col in rows[0], col
+    assert [int(r["rank"]) for r in rows] == list(range(1, len(rows) + 1))
+
+    summary = json.loads((demo / "summary.json").read_text())
+    assert summary["counts"]["passes"] > 0 and summary["counts"]["usable_passes"] > 0
+
+    # The archive holds every bus's streams, nothing quarantined.
+    info = json.loads(run_cli("archive", "info", str(demo / "archive"), "--format", "json", check=True).stdout)
+    assert len(info["buses"]) == 8
+    assert not info.get("quarantined"), info.get("quarantined")
+
+
+def test_demo_accuracy_against_ground_truth(demo: Path):
+    reports = {r["calibration"].split(" ")[0]: r for r in json.loads((demo / "accuracy.json").read_text())["reports"]}
+    model, oracle = reports["model-derived"], reports["oracle:"]
+    assert model["segments_compared"] >= 3
+    assert math.isfinite(model["median_abs_rel_error"])
+    # The ranking of roughness is right: rough roads are found.
+    assert model["spearman_rho"] > 0.8
+    # The pipeline adds little to the BRI→IRI regression's own scatter (the oracle uses the true BRI).
+    assert model["median_abs_rel_error"] <= oracle["median_abs_rel_error"] + 0.05
+    assert model["median_abs_rel_error"] < 0.15
+    # The paper's field table reads these simulated (w = 2) roads low, as docs/calibration.md explains.
+    assert reports["paper"]["median_rel_bias"] < 0
+
+
+def test_replay_of_the_archive_reproduces_the_live_store(demo: Path, tmp_path: Path):
+    store = tmp_path / "replayed.sqlite"
+    run_cli("replay", str(demo / "archive"), "--pipeline", "--network", str(demo / "network.net"), "--store", str(store),
+            "--calibration", str(demo / "calibration.json"), "--map-out", str(tmp_path / "map"), check=True, timeout=600)
+    live, again = sqlite3.connect(demo / "segments.sqlite"), sqlite3.connect(store)
+    for query in ("SELECT * FROM passes ORDER BY bus_id, segment_id, t_enter_ns",
+                  "SELECT * FROM segments ORDER BY segment_id",
+                  # updated_at is when this store computed the aggregate (processing time), not data
+                  "SELECT segment_id, properties, iri_m_per_km, measured FROM aggregates ORDER BY segment_id"):
+        a, b = live.execute(query).fetchall(), again.execute(query).fetchall()
+        assert a and a == b, query
+
+    def features(path: Path) -> list:
+        fc = json.loads(path.read_text())
+        for f in fc["features"]:
+            f["properties"].pop("updated_at", None)
+        return fc["features"]
+
+    assert features(demo / "map/segments.geojson") == features(tmp_path / "map/segments.geojson")
