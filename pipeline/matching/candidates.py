@@ -51,7 +51,7 @@ class CandidateIndex:
         """Best candidates per fix: arrays (Q, max_cand*2) of section, chainage, distance (inf = none)."""
         seg = self.seg
         Q = len(q)
-        kk = min(k or 5 * max_cand, len(self.xy))
+        kk = min(k or 3 * max_cand, len(self.xy))
         d, j = self.tree.query(q, k=kk, distance_upper_bound=radius_m + 10.0)
         d = d.reshape(Q, kk)
         j = j.reshape(Q, kk)
@@ -59,10 +59,11 @@ class CandidateIndex:
         j = np.where(ok, j, 0)
         s = self.sec[j]
         p0 = self.piece[j]
-        # exact projection onto pieces p-1, p, p+1 of the hit's section
+        # exact projection onto piece p of the hit and the piece before it (the piece after it
+        # starts at a vertex, which is itself an indexed point)
         best_d = np.full((Q, kk), np.inf)
         best_c = np.zeros((Q, kk))
-        for dp in (-1, 0, 1):
+        for dp in (-1, 0):
             p = np.clip(p0 + dp, 0, np.maximum(self.n_pieces[s] - 1, 0))
             gi = seg.sec_ptr[s] + p
             A = seg.sec_xy[gi]

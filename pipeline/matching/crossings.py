@@ -140,11 +140,11 @@ class CrossingTracker:
     def _begin_run(self, b: int, t: float, sec: int, off: float) -> None:
         self.active[b] = True
         self.sec[b], self.off[b] = sec, off
-        self.cur_seg[b] = int(self.seg.segment_index(np.array([sec]), np.array([off]))[0])
+        self.cur_seg[b] = int(self.seg.sec_seg0[sec]) + self.seg.cur_k(sec, off)
         self.s[b] = 0.0
         self.count[b] = 0
         self.open_n[b], self.open_d2[b] = 0, 0.0
-        self._push_ring(np.array([b]), np.array([t]))
+        self._push_one(b, t)
         self.chains.setdefault(b, []).append(_Rec(int(self.cur_seg[b]), t, False, 0.0))
 
     def _event(self, b: int, t: float, ns: int, no: float, same: bool) -> list[Crossing]:
@@ -186,9 +186,16 @@ class CrossingTracker:
             ch.append(_Rec(sg, bd, True, s0 + d))
         self.s[b] = s0 + max(total, 0.0)
         self.sec[b], self.off[b] = ns, no
-        self.cur_seg[b] = int(seg.segment_index(np.array([ns]), np.array([no]))[0])
-        self._push_ring(np.array([b]), np.array([t]))
+        self.cur_seg[b] = int(seg.sec_seg0[ns]) + seg.cur_k(ns, no)
+        self._push_one(b, t)
         return []
+
+    def _push_one(self, b: int, t: float) -> None:
+        pos = int(self.count[b]) % W
+        self.rt[b, pos] = t
+        self.rs[b, pos] = self.s[b]
+        self.count[b] += 1
+        self.last_t[b] = t
 
     def _close_counts(self, b: int) -> None:
         r = self.chains[b][-1]

@@ -309,7 +309,13 @@ class FleetMatcher:
             fwd = no[:, None, :] - po[:, :, None]
             same = ps[:, :, None] == ns[:, None, :]
             twin = seg.sec_reverse[ps][:, :, None] == ns[:, None, :]
-            dgraph = (Lp - po)[:, :, None] + self.graph.lookup(seg.sec_end[ps][:, :, None], seg.sec_start[ns][:, None, :]) + no[:, None, :]
+            # network distances only for the pairs that can matter (both ends real candidates)
+            need = pvalid[:, :, None] & np.isfinite(dist[mv])[:, None, :] & ~(same & (fwd >= -cfg.back_tol_m))
+            src = np.broadcast_to(seg.sec_end[ps][:, :, None], need.shape)[need]
+            dst = np.broadcast_to(seg.sec_start[ns][:, None, :], need.shape)[need]
+            D = np.full(need.shape, np.inf)
+            D[need] = self.graph.lookup(src, dst)
+            dgraph = (Lp - po)[:, :, None] + D + no[:, None, :]
             dtwin = np.abs(no[:, None, :] - (Lp - po)[:, :, None])
             use_twin = twin & (dtwin + cfg.uturn_penalty_m < dgraph)
             d = np.where(same & (fwd >= -cfg.back_tol_m), np.abs(fwd), np.where(use_twin, dtwin, dgraph))

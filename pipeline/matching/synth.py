@@ -52,11 +52,18 @@ def drive(rp, v_mps: float = 10.0, stops: tuple[tuple[float, float], ...] = (), 
     return np.array(t), np.array(s)
 
 
+_DRIVES: dict = {}
+
+
 def make_trace(network, rp, sigma_m: float = 7.0, v_mps: float = 10.0, stops=(), outlier_frac: float = 0.0,
                dropouts: tuple[tuple[float, float], ...] = (), seed: int = 0, t0: float = 0.0,
                speed_noise: float = 0.2) -> Trace:
     rng = np.random.default_rng(seed)
-    tf, sf = drive(rp, v_mps, stops, t0=t0)
+    key = (id(rp), v_mps, tuple(stops))
+    if key not in _DRIVES:
+        _DRIVES[key] = (rp, drive(rp, v_mps, stops, t0=0.0))
+    tf, sf = _DRIVES[key][1]
+    tf = tf + t0
     t = np.arange(np.ceil(tf[0]), tf[-1], 1.0)
     s = np.interp(t, tf, sf)
     vf = np.gradient(sf, tf)

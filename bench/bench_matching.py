@@ -1,0 +1,151 @@
+"""Map-matching benchmark on the Coquimbo – La Serena network (2,530 directed km, real GTFS routes).
+
+Figures: network load + segmentation time; matcher set-up time; points/s of the project's online
+FleetMatcher with 1, 100 and 1,000 concurrent buses (all buses' newest fixes pushed together each
+second) and its on-route accuracy; the same traces matched by fastmm (C++ FMM, offline per trace,
+``pip install fastmm==0.3.2``) in the same run; memory per bus of matcher state.
+
+    PYTHONPATH=. /work/venv/bin/python bench/bench_matching.py [--data DIR] [--seconds 120]
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+
+from pipeline.matching import FleetMatcher, route_path  # noqa: E402
+from pipeline.matching.synth import make_trace  # noqa: E402
+from pipeline.network import load_network  # noqa: E402
+from pipeline.network.geom import densify  # noqa: E402
+
+
+def on_route(sec, x, y, rp, tol=3.0):
+    from scipy.spatial import cKDTree
+
+    d, _ = cKDTree(densify(rp.xy, 0.5)[0]).query(np.column_stack([x, y]))
+    return np.isin(sec, rp.all_sections) | (d <= tol)
+
+
+def main() -> int:
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    here = Path(__file__).resolve().parents[1]
+    default = next((p for p in (here.parent / "shared/data", Path("/work/shared/data")) if p.exists()), Path("/work/shared/data"))
+    ap.add_argument("--data", type=Path, default=default, help="folder holding coquimbo_osm_network/")
+    ap.add_argument("--seconds", type=int, default=120, help="seconds of 1 Hz fixes per bus in the fleet runs (default 120)")
+    ap.add_argument("--no-fastmm", action="store_true", help="skip the fastmm comparison")
+    a = ap.parse_args()
+    d = a.data / "coquimbo_osm_network"
+    t0 = time.perf_counter()
+    net = load_network([d / "links.geojson.gz", d / "gtfs_coquimbo.zip"])
+    t1 = time.perf_counter()
+    seg = net.segments()
+    t2 = time.perf_counter()
+    print(f"network: {net}\n  load {t1 - t0:.2f} s, segmentation {t2 - t1:.2f} s "
+          f"({seg.n_sections} sections, {seg.n_segments} segments, snapshot {seg.snapshot_hash})")
+    m0 = FleetMatcher(net)
+    t3 = time.perf_counter()
+    print(f"matcher set-up (candidate index + bounded path table, {m0.graph.keys.size} pairs, "
+          f"{m0.graph.nbytes / 1e6:.0f} MB): {t3 - t2:.2f} s")
+    rps = [route_path(net, rid) for rid in net.routes]
+    rps = [r for r in rps if r.length_m > 1000]
+    t4 = time.perf_counter()
+    print(f"route paths: {[round(r.length_m) for r in rps]} m ({t4 - t3:.2f} s)")
+
+    # ---- traces: one long trip per route for the single bus; fleets cycle routes and seeds
+    def fleet(n, seconds):
+        trs = []
+        for i in range(n):
+            rp = rps[i % len(rps)]
+            tr = make_trace(net, rp, sigma_m=7.0, outlier_frac=0.02, stops=((600.0, 20.0),), seed=1000 + i)
+            # start each bus at a different place along its trip
+            k0 = (i * 37) % max(1, len(tr.t_s) - seconds)
+            sl = slice(k0, k0 + seconds)
+            trs.append((rp, tr.t_s[sl] - tr.t_s[k0], tr.lat[sl], tr.lon[sl]))
+        return trs
+
+    results = []
+    all_traces = {}
+    for n, secs in ((1, 100000), (100, a.seconds), (1000, a.seconds)):
+        trs = fleet(n, secs)
+        all_traces[n] = trs
+        m = FleetMatcher(net, keep_matched=True)
+        T = max(len(x[1]) for x in trs)
+        ids = np.array([f"bus{i}" for i in range(n)])
+        # per second: the fixes of all buses that have one
+        tt = np.full((n, T), np.nan)
+        la = np.full((n, T), np.nan)
+        lo = np.full((n, T), np.nan)
+        for i, (_, t, lat, lon) in enumerate(trs):
+            tt[i, : len(t)], la[i, : len(t)], lo[i, : len(t)] = t, lat, lon
+        npts = int(np.isfinite(tt).sum())
+        s = time.perf_counter()
+        ncr = 0
+        for k in range(T):
+            ok = np.isfinite(tt[:, k])
+            ncr += len(m.push(ids[ok], tt[ok, k], la[ok, k], lo[ok, k]))
+        ncr += len(m.flush())
+        el = time.perf_counter() - s
+        mt = m.pop_matched()
+        bus_idx = np.array([int(b[3:]) for b in mt.bus_id])
+        good = np.zeros(len(bus_idx), bool)
+        for i in np.unique(bus_idx):
+            w = bus_idx == i
+            good[w] = on_route(mt.section[w], mt.x[w], mt.y[w], trs[i][0])
+        results.append((n, npts, el, good.mean(), m.state_bytes_per_bus))
+        print(f"busride FleetMatcher, {n:5d} buses: {npts:7d} fixes in {el:6.2f} s = {npts / el:9.0f} points/s, "
+              f"on-route {good.mean():.4f}, {ncr} crossings, state {m.state_bytes_per_bus / 1024:.1f} KiB/bus")
+
+    if a.no_fastmm:
+        return 0
+    try:
+        import fastmm
+    except ImportError as exc:
+        print(f"fastmm: not installed ({exc}); pip install fastmm==0.3.2")
+        return 0
+    s = time.perf_counter()
+    fn = fastmm.Network()
+    for e in range(net.n_edges):
+        fn.add_edge(e, source=int(net.edge_u[e]), target=int(net.edge_v[e]), geom=[tuple(p) for p in net.edge_xy(e).tolist()])
+    fn.finalize()
+    cache = Path("/tmp/busride_fastmm_ubodt")
+    cache.mkdir(exist_ok=True)
+    fm = fastmm.FastMapMatch(fn, fastmm.TransitionMode.SHORTEST, max_distance_between_candidates=300.0, cache_dir=cache)
+    print(f"fastmm set-up (network + UBODT delta 300 m, cached in {cache}): {time.perf_counter() - s:.2f} s")
+    for n, npts, el, acc, _ in results:
+        trs = all_traces[n]
+        xyts = []
+        for rp, t, lat, lon in trs:
+            xy = net.to_xy(lon, lat)
+            xyts.append(fastmm.Trajectory.from_xyt_tuples([(float(x), float(y), float(tt)) for (x, y), tt in zip(xy, t)]))
+        s = time.perf_counter()
+        res = [fm.match(tr, max_candidates=8, candidate_search_radius=50.0, gps_error=7.0, reverse_tolerance=30.0) for tr in xyts]
+        fel = time.perf_counter() - s
+        good = tot = 0
+        for (rp, t, _, _), r in zip(trs, res):
+            secs, xs, ys = [], [], []
+            for sub in r.subtrajectories:
+                if sub.error_code != fastmm.MatchErrorCode.SUCCESS:
+                    continue
+                for sgm in sub.segments:
+                    p = sgm.p0
+                    e = sgm.edges[0].edge_id
+                    secs.append(seg.edge_section[e])
+                    xs.append(p.x)
+                    ys.append(p.y)
+            tot += len(t)
+            if secs:
+                good += int(on_route(np.array(secs), np.array(xs), np.array(ys), rp).sum())
+        print(f"fastmm 0.3.2 (offline),      {n:5d} buses: {npts:7d} fixes in {fel:6.2f} s = {npts / fel:9.0f} points/s, "
+              f"on-route {good / tot:.4f} (unmatched fixes count as off-route)   "
+              f"[busride/fastmm speed ratio {(npts / el) / (npts / fel):.2f}]")
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
