@@ -67,3 +67,22 @@ def test_standstill_on_a_boundary_times_are_right():
     got = [c for c in cr if c.segment_id == seg_after[0]]
     assert got
     assert abs(got[0].t_enter_s - seg_after[1]) <= 2.0
+
+
+def test_few_crossings_off_the_route():
+    """Crossings of segments the bus never drove (wrong road, bogus loops) stay rare."""
+    net = singapore()
+    counts = {False: [0, 0], True: [0, 0]}
+    for rid in ["315-1", "317-1", "73-1", "136-1"]:
+        rp = path(rid)
+        on = {s for s, _, _ in rp.segments}
+        tr = make_trace(net, rp, sigma_m=7.0, outlier_frac=0.02, stops=((300, 30), (700, 20)), dropouts=((120, 128),), seed=11)
+        for aware in (False, True):
+            m = FleetMatcher(net, route_aware=aware)
+            if aware:
+                m.set_route("b", rp)
+            cr = run(m, "b", tr)
+            counts[aware][0] += sum(c.segment_id not in on for c in cr)
+            counts[aware][1] += len(cr)
+    assert counts[False][0] / counts[False][1] <= 0.12, counts
+    assert counts[True][0] / counts[True][1] <= 0.06, counts

@@ -21,6 +21,8 @@ import numpy as np
 
 H_AFTER = 2          # positions needed after a boundary before its time is estimated
 W = 2 * H_AFTER + 4  # ring buffer of (t, s) per bus
+RELABEL_M = 15.0     # a position this close after a junction node may be relabelled to a sibling section
+LOOP_FACTOR, LOOP_SLACK_M = 2.0, 60.0  # path vs straight line between consecutive positions
 
 
 @dataclass(frozen=True)
@@ -157,6 +159,21 @@ class CrossingTracker:
                 entered.append((int(seg.sec_seg0[ps] + k), seg.bin_edge(ps, k) - po))
         else:
             secs = self.graph.path_sections(int(seg.sec_end[ps]), int(seg.sec_start[ns]))
+            if po < RELABEL_M and seg.cur_k(ps, po) == 0 and self.chains[b] and self.chains[b][-1].seg == seg.sec_seg0[ps]:
+                # the bus was put on ps just after a junction node, but what came next shows it
+                # took another section out of that node: relabel instead of driving round the block
+                alt = self.graph.path_sections(int(seg.sec_start[ps]), int(seg.sec_start[ns]))
+                if alt is not None:
+                    d_alt = float(sum(seg.sec_length[x] for x in alt))
+                    d_cur = (float(seg.sec_length[ps]) - po + float(sum(seg.sec_length[x] for x in secs))) if secs is not None else math.inf
+                    if d_alt + 1.0 < d_cur - po:
+                        first = alt[0] if alt else ns
+                        r = self.chains[b][-1]
+                        r.seg = int(seg.sec_seg0[first])
+                        self.s[b] -= po
+                        self.sec[b], self.off[b] = first, 0.0
+                        self.cur_seg[b] = r.seg
+                        return self._event(b, t, ns, no, first == ns)
             if secs is None or seg.sec_reverse[ps] == ns:
                 # not connected within the radius (or a U-turn in mid-block): end the run here, start anew
                 out = self._end_run(b)
@@ -172,6 +189,19 @@ class CrossingTracker:
                 if s2 != ns:
                     acc += seg.sec_length[s2]
             total = acc + no
+            # a path much longer than the straight line between the two positions is not what a
+            # bus does between two fixes (an inconsistent fixed-lag decision): no bogus crossings
+            a = seg.section_xy(ps)
+            c = seg.section_cum(ps)
+            p0 = np.array([np.interp(po, c, a[:, 0]), np.interp(po, c, a[:, 1])])
+            a = seg.section_xy(ns)
+            c = seg.section_cum(ns)
+            p1 = np.array([np.interp(no, c, a[:, 0]), np.interp(no, c, a[:, 1])])
+            straight = float(np.hypot(*(p1 - p0)))
+            if total > LOOP_FACTOR * straight + LOOP_SLACK_M:
+                out = self._end_run(b)
+                self._begin_run(b, t, ns, no)
+                return out
         s0 = float(self.s[b])
         idx = int(self.count[b])  # ring index the new position will get
         ch = self.chains[b]
