@@ -177,3 +177,45 @@ def test_bad_push_arguments():
     # NaN fixes are counted as outliers, never crash
     m.push(["a"], [1.0], [np.nan], [103.86])
     assert m.stats["outliers"] == 1
+
+
+def test_loop_twice_round_a_block():
+    """A bus circling the same block twice: every segment of the loop is crossed twice."""
+    from pipeline.matching import path_from_sections
+
+    net = singapore()
+    seg = net.segments()
+    m0 = FleetMatcher(net)
+    loop = None
+    for s in np.argsort(-seg.sec_length):
+        back = m0.graph.path_sections(int(seg.sec_end[s]), int(seg.sec_start[s]))
+        if back and int(seg.sec_reverse[s]) not in back:
+            cyc = [int(s)] + back
+            L = sum(seg.sec_length[x] for x in cyc)
+            if 400 < L < 1500 and len(set(cyc)) == len(cyc):
+                loop = cyc
+                break
+    assert loop is not None
+    rp = path_from_sections(seg, loop + loop)
+    tr = make_trace(net, rp, sigma_m=6.0, seed=2)
+    m = FleetMatcher(net, keep_matched=True)
+    cr = run(m, "b", tr)
+    assert on_route_fraction(m.pop_matched(), rp) >= 0.97
+    once = [sid for sid, _, _ in rp.segments[: len(rp.segments) // 2]]
+    for sid in once[1:-1]:  # (the first and last are where the drive starts and ends)
+        assert sum(c.segment_id == sid and c.complete for c in cr) == 2, sid
+
+
+def test_coquimbo_gtfs_route():
+    """The other real network: Coquimbo links + the LISERCO GTFS shape."""
+    from pipeline.matching import route_path
+    from pipeline.network import load_network
+    from tests.conftest import FIXTURES
+
+    net = load_network([FIXTURES / "coquimbo/links_cut.geojson", FIXTURES / "coquimbo/gtfs_coquimbo_cut.zip"])
+    rp = route_path(net, "gtfs:335612")
+    assert rp.length_m > 2000
+    tr = make_trace(net, rp, sigma_m=8.0, outlier_frac=0.02, stops=((800, 30),), seed=6)
+    m = FleetMatcher(net, keep_matched=True)
+    run(m, "b", tr)
+    assert on_route_fraction(m.pop_matched(), rp) >= 0.97

@@ -2,6 +2,6 @@
 
 from pipeline.matching.crossings import Crossing
 from pipeline.matching.matcher import FleetMatcher, MatchConfig, Matched
-from pipeline.matching.routes import RoutePath, route_path
+from pipeline.matching.routes import RoutePath, path_from_sections, route_path
 
-__all__ = ["Crossing", "FleetMatcher", "MatchConfig", "Matched", "RoutePath", "route_path"]
+__all__ = ["Crossing", "FleetMatcher", "MatchConfig", "Matched", "RoutePath", "path_from_sections", "route_path"]

@@ -37,6 +37,28 @@ class RoutePath:
         return [self.segments[k][0] for k in np.atleast_1d(i)]
 
 
+def path_from_sections(seg, sections, route_id: str = "path") -> RoutePath:
+    """A :class:`RoutePath` driving whole sections in the given order (each must end where the
+    next starts), e.g. a loop round a block for tests or a simulator's own itinerary."""
+    sections = [int(s) for s in sections]
+    for a, b in zip(sections[:-1], sections[1:]):
+        if seg.sec_end[a] != seg.sec_start[b]:
+            raise ValueError(f"sections {seg.sec_id[a]} and {seg.sec_id[b]} are not connected")
+    parts, segs, acc = [], [], 0.0
+    for s in sections:
+        xy = seg.section_xy(s)
+        parts.append(xy if not parts else xy[1:])
+        n = int(seg.sec_nbins[s])
+        for k in range(n):
+            hi = seg.bin_edge(s, k + 1) if k + 1 < n else float(seg.sec_length[s])
+            segs.append((seg.seg_id[seg.sec_seg0[s] + k], acc + seg.bin_edge(s, k), acc + hi))
+        acc += float(seg.sec_length[s])
+    pxy = np.vstack(parts)
+    legs = [(s, 0.0, float(seg.sec_length[s])) for s in sections]
+    return RoutePath(route_id, np.array(sections, np.int64), legs, pxy, cumlen(pxy), segs,
+                     np.unique(np.array(sections, np.int64)))
+
+
 def route_path(network, route, segment_length: float | None = None, step_m: float = 5.0) -> RoutePath:
     """Match a route polyline (``network.routes`` id or an (n, 2) lon/lat array) onto the network.
 
