@@ -63,7 +63,8 @@ def register(subparsers) -> None:
     m.add_argument("--format", choices=["csv", "geojson"], default="csv",
                    help="csv: one row per segment crossing; geojson: matched points and crossed segments (default csv)")
     m.add_argument("--out", metavar="FILE", help="write the crossings (csv) or the FeatureCollection (geojson) here (default stdout)")
-    m.add_argument("--points", metavar="FILE", help="csv format: also write the matched points as CSV here")
+    m.add_argument("--points", metavar="FILE",
+                   help="csv format: also write the matched points as CSV here (a standstill appears as its first and last fix)")
     m.add_argument("--sigma", type=float, default=7.0, metavar="M", help="GPS error σ in metres (default 7)")
     m.add_argument("--lag", type=int, default=4, metavar="N", help="fixed lag in fixes (default 4)")
     m.add_argument("--segment-length", type=float, default=100.0, metavar="M", help="survey mode segment length (default 100)")
@@ -187,7 +188,15 @@ def _match(args) -> int:
             rid = rp
         for b in sorted(set(bus)):
             m.set_route(b, rid)
-    cr = m.push(bus, t, lat, lon, speed=spd, hdop=hd)
+    from tqdm import tqdm
+
+    cr = []
+    step = 500
+    chunks = range(0, len(t), step)
+    for i in tqdm(chunks, desc="matching", unit="chunk", disable=not sys.stderr.isatty() or len(chunks) < 4):
+        sl = slice(i, i + step)
+        cr += m.push(bus[sl], t[sl], lat[sl], lon[sl], speed=None if spd is None else spd[sl],
+                     hdop=None if hd is None else hd[sl])
     cr += m.flush()
     mt = m.pop_matched()
     seg = m.seg
