@@ -219,3 +219,22 @@ def test_coquimbo_gtfs_route():
     m = FleetMatcher(net, keep_matched=True)
     run(m, "b", tr)
     assert on_route_fraction(m.pop_matched(), rp) >= 0.97
+
+
+def test_route_path_edges_and_segments_tile_the_route():
+    rp = path("317-1")
+    for items in (rp.edges, rp.segments):
+        starts = np.array([a for _, a, _ in items])
+        ends = np.array([b for *_, b in items])
+        assert starts[0] == pytest.approx(0.0, abs=1e-6) and ends[-1] == pytest.approx(rp.length_m, rel=1e-9)
+        assert np.allclose(starts[1:], ends[:-1], atol=1e-6)
+    net = singapore()
+    # the point at an edge's mid-chainage lies on that edge's geometry
+    from pipeline.network.geom import cumlen
+
+    for e, a, b in rp.edges[::7]:
+        p = rp.point_at((a + b) / 2)[0]
+        exy = net.edge_xy(e)
+        d = np.min(np.hypot(*(np.vstack([np.linspace(exy[i], exy[i + 1], 400) for i in range(len(exy) - 1)]) - p).T))
+        assert d < 0.5
+    assert rp.segment_at([0.0])[0] == rp.segments[0][0]

@@ -21,6 +21,7 @@ class RoutePath:
     cum: np.ndarray               # chainage (m) at each vertex of xy
     segments: list[tuple[str, float, float]]   # (segment_id, route chainage from, to)
     all_sections: np.ndarray | None = None     # every section the route uses (all its pieces on the network)
+    edges: list[tuple[int, float, float]] | None = None  # (network edge index, route chainage from, to)
 
     @property
     def length_m(self) -> float:
@@ -35,6 +36,21 @@ class RoutePath:
         starts = np.array([a for _, a, _ in self.segments])
         i = np.clip(np.searchsorted(starts, np.asarray(s, float), side="right") - 1, 0, len(starts) - 1)
         return [self.segments[k][0] for k in np.atleast_1d(i)]
+
+
+def _edge_legs(seg, legs) -> list[tuple[int, float, float]]:
+    """The directed network edges under section legs, with route chainage."""
+    out, acc = [], 0.0
+    for s, a, b in legs:
+        for e in seg.sec_edges[s]:
+            e0 = float(seg.edge_offset[e])
+            e1 = e0 + float(seg.network.edge_length[e])
+            x0, x1 = max(a, e0), min(b, e1)
+            if x1 > x0:
+                out.append((int(e), acc + x0 - a, acc + x1 - a))
+        acc += b - a
+    out.sort(key=lambda r: r[1])
+    return out
 
 
 def path_from_sections(seg, sections, route_id: str = "path") -> RoutePath:
@@ -56,7 +72,7 @@ def path_from_sections(seg, sections, route_id: str = "path") -> RoutePath:
     pxy = np.vstack(parts)
     legs = [(s, 0.0, float(seg.sec_length[s])) for s in sections]
     return RoutePath(route_id, np.array(sections, np.int64), legs, pxy, cumlen(pxy), segs,
-                     np.unique(np.array(sections, np.int64)))
+                     np.unique(np.array(sections, np.int64)), _edge_legs(seg, legs))
 
 
 def route_path(network, route, segment_length: float | None = None, step_m: float = 5.0) -> RoutePath:
@@ -129,7 +145,7 @@ def route_path(network, route, segment_length: float | None = None, step_m: floa
         acc += b - a
     pxy = np.vstack(parts) if parts else np.zeros((0, 2))
     return RoutePath(rid, np.array([lg[0] for lg in legs], np.int64), [tuple(lg) for lg in legs], pxy,
-                     cumlen(pxy) if len(pxy) else np.zeros(0), segs, all_sections)
+                     cumlen(pxy) if len(pxy) else np.zeros(0), segs, all_sections, _edge_legs(seg, legs))
 
 
 def m_index(network, segment_length):
