@@ -131,3 +131,14 @@ def test_explicit_crs(fixtures):
     assert net.epsg == 3857
     with pytest.raises(ValueError, match="not a metric CRS"):
         load_network(fixtures / "coquimbo/links_cut.geojson", epsg=4326)
+
+
+def test_plain_geojson_is_roads_unless_forced(tmp_path):
+    fc = {"type": "FeatureCollection", "features": [
+        {"type": "Feature", "properties": {}, "geometry": {"type": "LineString", "coordinates": [[103.86, 1.36], [103.861, 1.36]]}}]}
+    p = tmp_path / "x.geojson"
+    p.write_text(json.dumps(fc))
+    ways, routes = read_source(p)
+    assert len(ways) == 1 and ways[0].oneway == 0 and routes == []
+    ways, routes = read_source(p, as_route=True)
+    assert ways == [] and len(routes) == 1 and routes[0].route_id == "x"

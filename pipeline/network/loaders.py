@@ -309,16 +309,10 @@ def read_source(path: str | Path, as_route: bool = False) -> tuple[list[Way], li
     raise ValueError(f"{p}: neither a GeoJSON FeatureCollection nor an Overpass JSON answer")
 
 
-_ROAD_KEYS = ("highway", "link_type", "oneway", "direction", "road_class", "a_node")
-
-
 def _looks_like_route(obj: dict) -> bool:
-    """A FeatureCollection with no road property on any feature, or the LTA ``#busroute`` style."""
-    feats = obj.get("features", [])
-    props = [f.get("properties") or {} for f in feats]
-    if any(p.get("styleUrl") == "#busroute" for p in props):
-        return True
-    return bool(feats) and not any(k in p for p in props for k in _ROAD_KEYS) and len(feats) <= 4
+    """The LTA KML export style (``styleUrl: #busroute``); any other GeoJSON is roads unless it
+    is passed as a route explicitly (``routes=`` / ``--route``)."""
+    return any((f.get("properties") or {}).get("styleUrl") == "#busroute" for f in obj.get("features", []))
 
 
 def load_network(paths: str | Path | Sequence[str | Path], routes: Iterable[str | Path] = (),
