@@ -234,27 +234,35 @@ class CrossingTracker:
 
     # ---- boundary times -------------------------------------------------------------------------
     def _boundary_time(self, b: int, bd: _Boundary, final: bool) -> None:
+        # plain floats: the window has at most W points, numpy's per-call cost would dominate
         n = int(self.count[b])
         lo = max(0, bd.idx - H_AFTER - 1, n - W)
         hi = min(n, bd.idx + H_AFTER + 1)
-        ii = np.arange(lo, hi)
-        t = self.rt[b, ii % W]
-        s = self.rs[b, ii % W]
+        rt, rs = self.rt[b].tolist(), self.rs[b].tolist()
+        t = [rt[i % W] for i in range(lo, hi)]
+        s = [rs[i % W] for i in range(lo, hi)]
+        m = len(t)
         j = bd.idx - lo  # position of the first fix after the boundary in the window
-        if j <= 0 or j >= len(t):
-            bd.t, bd.sigma = float(t[min(max(j, 0), len(t) - 1)]), 1.0
+        if m == 0:
+            bd.t, bd.sigma = float(self.last_t[b]), 1.0
+            return
+        if j <= 0 or j >= m:
+            bd.t, bd.sigma = float(t[min(max(j, 0), m - 1)]), 1.0
             return
         t0, t1, s0, s1 = t[j - 1], t[j], s[j - 1], s[j]
         dt = max(t1 - t0, 1e-6)
-        tm = t.mean()
-        v = ((t - tm) * (s - s.mean())).sum() / max(((t - tm) ** 2).sum(), 1e-9) if len(t) >= 3 else (s1 - s0) / dt
+        tm, sm = sum(t) / m, sum(s) / m
+        if m >= 3:
+            stt = sum((x - tm) ** 2 for x in t)
+            v = sum((x - tm) * (y - sm) for x, y in zip(t, s)) / max(stt, 1e-9)
+        else:
+            v = (s1 - s0) / dt
         # a constant-velocity line is only right if the bus really moves through the whole window
-        moving = len(t) >= 3 and v > 0.5 and np.all(np.diff(s) > 0.2 * v * np.diff(t))
+        moving = m >= 3 and v > 0.5 and all(s[i + 1] - s[i] > 0.2 * v * (t[i + 1] - t[i]) for i in range(m - 1))
         if moving:
-            a = s.mean()
-            tb = tm + (bd.sb - a) / v
+            tb = tm + (bd.sb - sm) / v
             bd.t = float(min(max(tb, t0), t1))
-            bd.sigma = float(min(self.sigma_m / math.sqrt(len(t)) / v, dt))
+            bd.sigma = float(min(self.sigma_m / math.sqrt(m) / v, dt))
         else:
             f = (bd.sb - s0) / (s1 - s0) if s1 > s0 else 1.0
             bd.t = float(t0 + min(max(f, 0.0), 1.0) * dt)
