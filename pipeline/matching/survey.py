@@ -46,8 +46,8 @@ def along_track(t_s, lat, lon, speed=None, sigma_m: float = 7.0, window: int = 7
     x, y = pr.to_xy(np.where(ok, lon, 0), np.where(ok, lat, 0))
     # outliers: far from the running median of the neighbours
     k = 5
-    xm = np.array([np.median(w) for w in sliding_window_view(np.pad(x, k, mode="edge"), 2 * k + 1)])
-    ym = np.array([np.median(w) for w in sliding_window_view(np.pad(y, k, mode="edge"), 2 * k + 1)])
+    xm = np.median(sliding_window_view(np.pad(x, k, mode="edge"), 2 * k + 1), axis=1)
+    ym = np.median(sliding_window_view(np.pad(y, k, mode="edge"), 2 * k + 1), axis=1)
     dev = np.hypot(x - xm, y - ym)
     dt = np.diff(t)
     vmed = np.hypot(np.diff(xm), np.diff(ym)) / dt
