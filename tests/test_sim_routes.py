@@ -102,3 +102,20 @@ def test_fleet_on_a_saved_net_file_and_its_routes(tmp_path):
     sim = FleetSim(view, None, n_buses=1, duration_s=30.0, seed=1)       # routes come from the NET file
     assert [r.name for r in sim.routes] == list(net.routes)
     assert sum(1 for _ in sim.records()) > 30
+
+
+def test_one_way_open_route_lays_over_and_starts_the_next_trip():
+    from edge.sim.network import from_polylines
+    from edge.sim.routes import Piece, Route
+
+    xy = np.column_stack([np.linspace(0, 800, 9), np.zeros(9)]) + [28000.0, 36000.0]
+    net = from_polylines({"line": xy}, 3414)
+    for sec in net.sections.values():
+        sec.reverse_id = None                      # one-way: no way back
+    route = Route("line", [Piece("line:fwd", 0.0, 800.0)])
+    sim = FleetSim(net, [route], n_buses=1, duration_s=900.0, seed=3)
+    prof = sim.buses[0].profile
+    lay = [e for e in prof.events if e["kind"] == "layover"]
+    assert lay and all(120.0 <= e["dwell_s"] <= 300.0 for e in lay)
+    segs = [r["segment_id"] for r in sim.pass_rows() if not r["flags"]] if sim.run() else []
+    assert segs.count("line:fwd/0") >= 2                        # the next trip starts at the start again

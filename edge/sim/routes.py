@@ -3,7 +3,9 @@
 A :class:`Route` is an ordered list of :class:`Piece` — a directed section and the chainage range
 the route uses on it — plus its stops (distances along the route). A bus drives an *itinerary*:
 its route from a start offset, repeated (a closed loop), or there and back (when every section has
-a reverse, e.g. a two-way street), or once and then parked at the terminus. The itinerary carries
+a reverse, e.g. a two-way street), or else trip after trip: at the end of a one-way open route it
+lays over at the terminus and starts the next trip at the route's start (the GPS jumps there; the
+road input does not, every section ends at elevation 0). The itinerary carries
 everything the other models need, indexed by distance ``s`` along it: which section/chainage, the
 metric position, the road class (cruise), stops, signalised junctions and sharp turns.
 """
@@ -138,26 +140,30 @@ def build_itinerary(route: Route, net: SimNetwork, seed: int, start_s: float, mi
 
     pieces: list[Piece] = []
     stops: list[float] = []
+    termini: list[float] = []      # one-way open routes: end of a trip, layover, next trip from the start
+    jumps: set[int] = set()        # piece indices that start a new trip after a layover
     s = 0.0
-    first = True
     while s < min_length_m + start_s:
         for r in cycle:
             rs = stops0 if r is route else back_stops
             stops.extend((s + np.asarray(rs)).tolist())
+            if one_way_only and pieces:
+                jumps.add(len(pieces))
+                termini.append(s)
             pieces.extend(r.pieces)
             s += r.length_m
-        if one_way_only and first:
-            break
-        first = False
     # Cut the first start_s metres (start part-way along the route).
-    start_s = float(start_s % max(route.length_m, 1e-9)) if not one_way_only else 0.0
+    start_s = float(start_s % max(route.length_m, 1e-9))
     out: list[Piece] = []
+    out_jumps: set[int] = set()
     acc = 0.0
-    for p in pieces:
+    for j, p in enumerate(pieces):
         ln = p.c1 - p.c0
         if acc + ln <= start_s:
             acc += ln
             continue
+        if j in jumps and out:
+            out_jumps.add(len(out))
         if acc < start_s:
             out.append(Piece(p.section_id, p.c0 + (start_s - acc), p.c1))
         else:
@@ -167,12 +173,16 @@ def build_itinerary(route: Route, net: SimNetwork, seed: int, start_s: float, mi
     piece_start = np.concatenate(([0.0], np.cumsum(lengths)))
     stops_s = np.asarray(stops) - start_s
     stops_s = stops_s[(stops_s > 5.0) & (stops_s < piece_start[-1] - 5.0)]
+    layovers = np.asarray(termini) - start_s
+    layovers = layovers[(layovers > 5.0) & (layovers < piece_start[-1] - 5.0)]
     # Signals, turns.
     sig_s, sig_id, sig_axis, turns = [], [], [], []
     cruise = np.empty(len(out))
     for i, p in enumerate(out):
         sec = net.sections[p.section_id]
         cruise[i] = cruise_kmh(sec.road_class)
+        if i + 1 in out_jumps:
+            continue                     # end of a trip: the bus lays over and starts again
         if abs(p.c1 - sec.length_m) < 0.5 and sec.to_node in net.junctions and i + 1 < len(out):
             h = heading_at(sec.xy, sec.cl, np.array([sec.length_m]))[0]
             sig_s.append(piece_start[i + 1] - 3.0)
@@ -188,5 +198,5 @@ def build_itinerary(route: Route, net: SimNetwork, seed: int, start_s: float, mi
     ids = sorted({p.section_id for p in out})
     index = {sid: k for k, sid in enumerate(ids)}
     course = Course(float(piece_start[-1]), piece_start[:-1], cruise, stops_s, np.asarray(sig_s), sig_id,
-                    np.asarray(sig_axis, int), np.asarray(turns))
+                    np.asarray(sig_axis, int), np.asarray(turns), layovers)
     return Itinerary(route, out, piece_start, course, np.array([index[p.section_id] for p in out]), ids)

@@ -61,6 +61,7 @@ class SpeedParams:
     crawl_per_km: float = 0.3
     crawl_kmh: tuple[float, float] = (5.0, 15.0)
     crawl_length_m: tuple[float, float] = (50.0, 300.0)
+    layover_s: tuple[float, float] = (120.0, 300.0)
     turn_kmh: float = 15.0
     turn_min_deg: float = 30.0
 
@@ -80,6 +81,7 @@ class Course:
     signal_ids: list[str]         # junction id of each signal (phases are per junction)
     signal_axis: np.ndarray       # 0/1: approach axis (perpendicular approaches alternate)
     turns_s: np.ndarray = field(default_factory=lambda: np.zeros(0))  # sharp turns (slow points)
+    layovers_s: np.ndarray = field(default_factory=lambda: np.zeros(0))  # trip ends: long stop, next trip
 
 
 @dataclass
@@ -195,12 +197,13 @@ def build_profile(course: Course, params: SpeedParams, seed: int, bus_key: objec
 
     # Decide stops in order: bus stops always, signals when red on arrival.
     marks = [(float(x), "stop", None, 0) for x in course.stops_s if ds < x < course.length_m - ds]
+    marks += [(float(x), "layover", None, 0) for x in course.layovers_s if ds < x < course.length_m - ds]
     marks += [(float(x), "signal", jid, int(ax)) for x, jid, ax in zip(course.signals_s, course.signal_ids, course.signal_axis) if ds < x < course.length_m - ds]
     marks.sort(key=lambda m: (m[0], m[1]))
     stop_idx: list[int] = []
     dwell: list[float] = []
     i0, t0 = 0, 0.0
-    next_stop = [int(round(m[0] / ds)) for m in marks if m[1] == "stop"] + [n - 1]
+    next_stop = [int(round(m[0] / ds)) for m in marks if m[1] in ("stop", "layover")] + [n - 1]
     ns = 0
     for pos, kind, jid, axis in marks:
         k = int(round(pos / ds))
@@ -210,11 +213,14 @@ def build_profile(course: Course, params: SpeedParams, seed: int, bus_key: objec
             ns += 1
         if t0 > duration_s + 60.0:
             break
-        if kind == "stop":
+        if kind in ("stop", "layover"):
             v = leg_v(i0, k, True)
             t_arr = t0 + float(np.sum(_dt(v, ds)))
-            d = float(np.clip(g.lognormal(np.log(params.dwell_median_s), params.dwell_sigma), *params.dwell_range_s))
-            events.append({"kind": "stop", "s_m": k * ds, "t_arrive_s": t_arr, "dwell_s": d})
+            if kind == "stop":
+                d = float(np.clip(g.lognormal(np.log(params.dwell_median_s), params.dwell_sigma), *params.dwell_range_s))
+            else:
+                d = float(g.uniform(*params.layover_s))
+            events.append({"kind": kind, "s_m": k * ds, "t_arrive_s": t_arr, "dwell_s": d})
         else:
             end = max(next_stop[ns], k)
             v = leg_v(i0, end, end != n - 1)
