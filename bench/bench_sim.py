@@ -110,12 +110,25 @@ def stats(a) -> None:
     ir = np.array([iri_of[r["segment_id"]] for r in rows])
     print(f"full passes: {len(rows)}; BRI m/s2 median {np.median(bri):.3f}")
     print("BRI/IRI through the origin by pass speed (cf. the paper's Table 8 b1: 0.04 0.08 0.11 0.14 0.17 0.19 at 10..60):")
+    centres, b1s = [], []
     for lo in range(0, 60, 10):
         m = (spd >= lo) & (spd < lo + 10)
         if m.sum() >= 5:
             b1 = float(np.sum(bri[m] * ir[m]) / np.sum(ir[m] ** 2))
             r2 = 1 - np.sum((bri[m] - b1 * ir[m]) ** 2) / np.sum((bri[m] - bri[m].mean()) ** 2)
             print(f"  {lo:2d}-{lo + 10:2d} km/h: n {m.sum():4d}  b1 {b1:.3f}  R2 {r2:.2f}")
+            centres.append(lo + 5.0)
+            b1s.append(b1)
+    # The best any BRI→IRI calibration b1(v) can do here: truth passes (exact entry/exit, no noise),
+    # b1 fitted on these very passes, IRI = BRI / b1(v), averaged per segment.
+    est = bri / np.interp(spd, centres, b1s)
+    rel = est / ir - 1
+    by: dict[str, list[float]] = {}
+    for r, e in zip(rows, est):
+        by.setdefault(r["segment_id"], []).append(e)
+    seg_err = np.array([np.mean(v) / iri_of[k] - 1 for k, v in by.items()])
+    print(f"ideal calibration (in-sample b1(v), exact passes, no noise): per-pass |IRI error| median {100 * np.median(np.abs(rel)):.1f} %, "
+          f"per-segment mean of passes median {100 * np.median(np.abs(seg_err)):.1f} % (p90 {100 * np.percentile(np.abs(seg_err), 90):.1f} %)")
 
 
 if __name__ == "__main__":
