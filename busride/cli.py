@@ -20,6 +20,7 @@ COMMAND_MODULES: list[str] = [
     "pipeline.science.cli_bri",
     "pipeline.science.cli",
     "edge.cli",
+    "edge.sim.cli",
     "ingest.cli",
     "storage.archive.cli",
 ]
