@@ -23,6 +23,7 @@ COMMAND_MODULES: list[str] = [
     "edge.sim.cli",
     "ingest.cli",
     "storage.archive.cli",
+    "pipeline.passes.cli",
 ]
 
 
