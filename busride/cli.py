@@ -24,6 +24,7 @@ COMMAND_MODULES: list[str] = [
     "ingest.cli",
     "storage.archive.cli",
     "pipeline.passes.cli",
+    "busride.cli_run",
 ]
 
 

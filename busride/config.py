@@ -11,7 +11,9 @@ from dataclasses import dataclass, field, fields
 from pathlib import Path
 from typing import Any
 
+from busride import wire
 from busride.errors import UserError
+from ingest.zconf import check_endpoint
 
 
 @dataclass
@@ -34,9 +36,13 @@ class IngestSection:
     enabled: bool = True
     archive_dir: str = "data/archive"
     state_dir: str = "data/state"
-    rotate_s: float = 3600.0
-    rotate_mb: float = 256.0
-    max_clock_skew_s: float = 86400.0         # accept bus timestamps within ± this of the ingest clock
+    rotate_s: float = 3600.0                  # start a new MCAP file after this many seconds
+    rotate_mb: float = 256.0                  # ... or once it reaches this size
+    flush_s: float = 0.5                      # durable flush + acks to the buses this often
+    gap_timeout_s: float = 60.0               # a seq hole unfilled this long becomes a gap
+    start_hold_s: float = 2.0                 # hold a never-seen stream this long to start at its lowest seq
+    max_past_s: float = 30 * 86400.0          # reject bus event times older than this vs the ingest clock
+    max_future_s: float = 300.0               # ... or further ahead than this
 
 
 @dataclass
@@ -45,14 +51,19 @@ class PipelineSection:
     network: str = ""                         # NET file from `busride network build`
     store: str = "data/segments.sqlite"
     calibration: list[str] = field(default_factory=list)   # CalibrationTable JSON files (per bus type)
-    default_bus_type: str = "bus"
+    default_bus_type: str = "default"         # calibration table used for buses of unknown type
     publish_passes: bool = False              # scale-out: send passes to the aggregator over Zenoh
+    replay_on_start: bool = True              # rebuild per-bus state from this worker's archive at start
+    resend_s: float = 5.0                     # re-send pass batches the aggregator has not confirmed
+    final_confirm_s: float = 15.0             # at shutdown, wait this long for the last confirmations
 
 
 @dataclass
 class AggregatorSection:
     enabled: bool = False                     # subscribe to workers' passes and keep the one map
     store: str = "data/segments.sqlite"
+    network: str = ""                         # NET file for the map's geometry (default: [pipeline] network)
+    min_passes: int = 3                       # usable passes before a segment counts as measured
 
 
 @dataclass
@@ -115,7 +126,9 @@ def load_config(path: str | Path) -> RunConfig:
     except FileNotFoundError:
         raise UserError(f"config file not found: {path}") from None
     except tomllib.TOMLDecodeError as exc:
-        raise UserError(f"{path}: not valid TOML: {exc}") from None
+        raise UserError(f"{path}: not valid TOML: {str(exc).splitlines()[0]}") from None
+    except (OSError, UnicodeDecodeError) as exc:
+        raise UserError(f"{path}: cannot read config ({getattr(exc, 'strerror', None) or exc})") from None
     cfg = _build(RunConfig, data, str(path))
     cfg.base_dir = path.resolve().parent
     if cfg.zenoh.mode not in ("client", "peer"):
@@ -126,4 +139,41 @@ def load_config(path: str | Path) -> RunConfig:
         raise UserError(f"{path}: [pipeline] runs behind [ingest] in the same process; enable [ingest]")
     if cfg.pipeline.enabled and not cfg.pipeline.network:
         raise UserError(f"{path} [pipeline]: 'network' (a NET file from `busride network build`) is required")
+    if cfg.aggregator.enabled and not (cfg.aggregator.network or cfg.pipeline.network):
+        raise UserError(f"{path} [aggregator]: 'network' (the NET file the workers use) is required for the map")
+    if cfg.aggregator.enabled and cfg.pipeline.enabled and not cfg.pipeline.publish_passes:
+        raise UserError(f"{path}: with [aggregator] in the same process set [pipeline] publish_passes = true "
+                        "(one writer per segment store: local passes go through the aggregator too)")
+    try:
+        wire.check_chunk(cfg.worker, "worker")
+        wire.check_chunk(cfg.fleet.name, "[fleet] name")
+    except ValueError as exc:
+        raise UserError(f"{path}: {exc}") from None
+    for section, keys in (("ingest", ("rotate_s", "rotate_mb", "flush_s", "gap_timeout_s", "max_past_s", "max_future_s")),
+                          ("pipeline", ("resend_s",)), ("map", ()), ("status", ())):
+        for k in keys:
+            v = getattr(getattr(cfg, section), k)
+            if not v > 0:
+                raise UserError(f"{path} [{section}]: '{k}' must be positive, got {v}")
+    for section, k in (("map", "every_s"), ("status", "every_s"), ("pipeline", "final_confirm_s"), ("ingest", "start_hold_s")):
+        v = getattr(getattr(cfg, section), k)
+        if v < 0:
+            raise UserError(f"{path} [{section}]: '{k}' must be >= 0, got {v}")
+    if cfg.aggregator.min_passes < 1:
+        raise UserError(f"{path} [aggregator]: 'min_passes' must be at least 1, got {cfg.aggregator.min_passes}")
+    for i, ke in enumerate(cfg.fleet.shard):
+        if not ke.startswith(f"busride/v1/{cfg.fleet.name}/"):
+            raise UserError(f"{path} [fleet]: shard[{i}] {ke!r} must start with busride/v1/{cfg.fleet.name}/ (the fleet's key space)")
+        try:
+            import zenoh
+            zenoh.KeyExpr(ke)
+        except Exception as exc:
+            raise UserError(f"{path} [fleet]: shard[{i}] {ke!r} is not a Zenoh key expression ({str(exc).splitlines()[0]})") from None
+    for i, ep in enumerate(cfg.zenoh.connect + cfg.zenoh.listen):
+        try:
+            check_endpoint(ep)
+        except UserError as exc:
+            raise UserError(f"{path} [zenoh]: {exc}") from None
+    if not cfg.zenoh.connect and not cfg.zenoh.listen:
+        raise UserError(f"{path} [zenoh]: give 'connect' (routers) or 'listen' endpoints")
     return cfg
