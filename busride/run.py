@@ -234,11 +234,13 @@ class StatusQueryable:
 
     def __init__(self, session: Any, worker: str, snapshot: Callable[[], dict[str, Any]]) -> None:
         self.snapshot = snapshot
-        self._q = session.declare_queryable(f"{STATUS_PREFIX}/{worker}", self._handle)
+        self.key = f"{STATUS_PREFIX}/{worker}"
+        self._q = session.declare_queryable(self.key, self._handle)
 
     def _handle(self, query: Any) -> None:
         try:
-            query.reply(str(query.key_expr), json.dumps(self.snapshot(), default=str).encode(), encoding="application/json")
+            # reply on our own key (the query may be a wildcard: `busride status` asks status/*)
+            query.reply(self.key, json.dumps(self.snapshot(), default=str).encode(), encoding="application/json")
         except Exception as exc:
             log.exception("status query failed")
             query.reply_err(f"internal error: {exc}".encode())
@@ -254,7 +256,8 @@ def query_status(session: Any, worker: str = "*", timeout_s: float = 5.0) -> dic
         ok = getattr(reply, "ok", None)
         if ok is None:
             continue
-        out[str(ok.key_expr).rsplit("/", 1)[-1]] = json.loads(ok.payload.to_bytes())
+        body = json.loads(ok.payload.to_bytes())
+        out[str(body.get("worker") or str(ok.key_expr).rsplit("/", 1)[-1])] = body
     return out
 
 
