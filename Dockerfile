@@ -1,6 +1,7 @@
-# busride image: the whole system (edge/fleet, ingest, pipeline, map) as one installable package.
-# Build: docker build -t busride .   (see docs/deploy.md)
+# busride image: the whole system (edge/fleet, ingest, pipeline, aggregator, map) as one package.
+# Build: docker build -t busride .   Run: see docs/deploy.md (docker compose up).
 FROM python:3.11-slim
+ENV PYTHONUNBUFFERED=1 PIP_NO_CACHE_DIR=1
 WORKDIR /app
 COPY pyproject.toml constraints.txt README.md ./
 COPY busride ./busride
@@ -8,8 +9,12 @@ COPY edge ./edge
 COPY ingest ./ingest
 COPY pipeline ./pipeline
 COPY storage ./storage
-RUN pip install --no-cache-dir -c constraints.txt .
-# Archive, segment store, state and map outputs live on volumes.
+RUN pip install -c constraints.txt .
+# Example configs and the example road network (compose mounts ./deploy over this at run time).
+COPY deploy /etc/busride
+# Archive, state, segment store, map outputs and spools live on volumes.
 VOLUME ["/data"]
+# SIGTERM = clean stop (final flush of ingest, pipeline, pass confirmations, map).
+STOPSIGNAL SIGTERM
 ENTRYPOINT ["busride"]
 CMD ["--help"]

@@ -282,15 +282,23 @@ def _session(cfg: RunConfig):
 
 
 def _load_network(cfg: RunConfig, value: str, what: str):
-    from pipeline.network import Network
+    """A NET file (`busride network build`), or any road source pipeline.network reads (GeoJSON,
+    Overpass JSON, .osm.pbf, GTFS): segment ids are a pure function of the geometry, so every
+    process that loads the same source agrees on them."""
+    from pipeline.network import Network, load_network
 
     p = cfg.path(value)
     if not p.exists():
-        raise UserError(f"{what} network {p}: no such file (build one with `busride network build`)")
+        raise UserError(f"{what} network {p}: no such file")
     try:
-        return Network.load(p)
-    except ValueError as exc:
-        raise UserError(f"{what} network: {exc}") from None
+        try:
+            return Network.load(p)
+        except ValueError:
+            return load_network(p)
+    except UserError:
+        raise
+    except Exception as exc:
+        raise UserError(f"{what} network {p}: cannot load ({str(exc).splitlines()[0] if str(exc) else type(exc).__name__})") from None
 
 
 def _load_calibration(cfg: RunConfig) -> dict[str, Any]:
