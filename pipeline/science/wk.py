@@ -34,6 +34,13 @@ from functools import lru_cache
 import numpy as np
 from numpy.typing import ArrayLike
 from scipy import optimize, signal
+from scipy.interpolate import CubicSpline
+
+try:  # scipy's compiled SOS kernel: the public sosfilt spends ~half its time on a 750-sample
+    # block in validation and moveaxis; with the state kept in the kernel's own layout we skip that.
+    from scipy.signal._sosfilt import _sosfilt as _sos_kernel
+except ImportError:  # pragma: no cover - another scipy: the public path below is used
+    _sos_kernel = None
 
 __all__ = [
     "F1", "F2", "F3", "F4", "F5", "F6", "Q1", "Q2", "Q4", "Q5", "Q6",
@@ -152,9 +159,14 @@ def _fit_upper(fs: float, fixed: np.ndarray) -> np.ndarray:
             p0 = nominal.copy()
             p0[5], p0[3] = np.log(wz0), np.log(w20)
             p0 = np.clip(p0, lo + 1e-9, hi - 1e-9)
-            r = optimize.least_squares(residual, p0, method="trf", bounds=(lo, hi), xtol=1e-12, ftol=1e-12, max_nfev=400)
+            r = optimize.least_squares(residual, p0, method="trf", bounds=(lo, hi), xtol=1e-10, ftol=1e-10, max_nfev=400)
             if best is None or r.cost < best.cost:
                 best = r
+            if np.max(np.abs(best.fun)) < 0.005:  # good to 0.005 dB everywhere: no need to try the others
+                break
+        else:
+            continue
+        break
     b, a = _upper_prototype(best.x)
     bz, az = signal.bilinear(b, a, fs=fs)
     return signal.tf2sos(bz, az)
@@ -188,7 +200,7 @@ def _zi_unit(fs: float) -> np.ndarray:
 class WkFilter:
     """Streaming W_k for ``n_streams`` independent signals (buses) at one rate.
 
-    State (``zi``, shape (n_sections, n_streams, 2)) is carried between ``process`` calls, so
+    State (shape (n_streams, n_sections, 2)) is carried between ``process`` calls, so
     filtering in blocks equals filtering the whole record at once. ``reset(streams)`` (after a
     gap) forgets the past; the next block then starts from the steady state of its initial level
     (mean of its first ``DC_WINDOW_S``), which removes the step transient a constant offset
@@ -203,14 +215,17 @@ class WkFilter:
         self.fs = float(fs)
         self.n_streams = int(n_streams)
         self.sos = wk_sos(self.fs)
-        self._zi = np.zeros((self.sos.shape[0], self.n_streams, 2))
+        # state in the kernel's layout (n_streams, n_sections, 2), C-contiguous, updated in place
+        self._zi = np.zeros((self.n_streams, self.sos.shape[0], 2))
         self._fresh = np.ones(self.n_streams, dtype=bool)  # state to initialise from the next sample
+        self._any_fresh = True
 
     def reset(self, streams: np.ndarray | slice | None = None) -> None:
         """Forget the history of ``streams`` (indices, boolean mask or slice; None = all)."""
         idx = slice(None) if streams is None else streams
-        self._zi[:, idx, :] = 0.0
+        self._zi[idx] = 0.0
         self._fresh[idx] = True
+        self._any_fresh = bool(self._fresh.any())
 
     def process(self, x: np.ndarray) -> np.ndarray:
         """Weight a block: ``x`` is (n_streams, n) or, for one stream, (n,); returns the same shape."""
@@ -222,12 +237,18 @@ class WkFilter:
             raise ValueError(f"expected shape ({self.n_streams}, n), got {x.shape if not one_d else x.shape[1:]}")
         if x.shape[1] == 0:
             return x[0].copy() if one_d else x.copy()
-        if self._fresh.any():
+        if self._any_fresh:
             f = self._fresh
             level = x[f, : _dc_len(self.fs, x.shape[1])].mean(axis=1)
-            self._zi[:, f, :] = _zi_unit(self.fs)[:, None, :] * level[None, :, None]
+            self._zi[f] = _zi_unit(self.fs)[None, :, :] * level[:, None, None]
             self._fresh[:] = False
-        y, self._zi = signal.sosfilt(self.sos, x, axis=1, zi=self._zi)
+            self._any_fresh = False
+        if _sos_kernel is not None:
+            y = np.array(x, dtype=float, order="C")     # the kernel filters in place
+            _sos_kernel(self.sos, y, self._zi)
+        else:  # pragma: no cover
+            y, zi = signal.sosfilt(self.sos, x, axis=1, zi=self._zi.transpose(1, 0, 2))
+            self._zi = np.ascontiguousarray(zi.transpose(1, 0, 2))
         return y[0] if one_d else y
 
 
@@ -257,22 +278,26 @@ def resample_uniform(
     x: ArrayLike,
     fs: float,
     max_gap_s: float | None = None,
+    method: str = "cubic",
 ) -> tuple[np.ndarray, np.ndarray]:
-    """Resample jittered samples ``x`` at times ``t_s`` onto a uniform grid at ``fs`` (linear interpolation).
+    """Resample samples ``x`` taken at jittered times ``t_s`` onto a uniform grid at ``fs``.
 
-    Linear interpolation is explicit and local (no ringing across a bad sample); with ±1 ms jitter
-    at 100–750 Hz its error is far below the sensor noise in the W_k band (< 0.1 % in amplitude
-    at 20 Hz for 750 Hz sampling, see docs/ride-metrics.md). The grid starts at ``t_s[0]`` and
-    covers ``[t_s[0], t_s[-1]]``. Times must be strictly increasing. A gap longer than
-    ``max_gap_s`` (default ``MAX_GAP_FACTOR / fs``) is refused with ValueError naming the sample:
-    interpolating across missing data would invent vibration; split the record instead.
+    ``method="cubic"`` (default): a not-a-knot cubic spline through the samples; ``"linear"``:
+    straight lines. With ±1 ms jitter, cubic keeps the RMS of a 20 Hz sine to 0.1 % at 100 Hz
+    sampling and to 0.001 % at 750 Hz, where linear loses 3.7 % and 0.5 % (linear interpolation is
+    a low-pass: cos(π f/fs) at mid-interval); see docs/ride-metrics.md. The grid starts at
+    ``t_s[0]`` and covers ``[t_s[0], t_s[-1]]``. Times must be strictly increasing. A gap longer
+    than ``max_gap_s`` (default ``MAX_GAP_FACTOR / fs``) is refused with ValueError naming the
+    sample: interpolating across missing data would invent vibration; split the record there.
     """
     t = np.asarray(t_s, dtype=float)
     v = np.asarray(x, dtype=float)
     if t.ndim != 1 or v.shape != t.shape:
         raise ValueError("t_s and x must be 1-D of the same length")
-    if len(t) < 2:
-        raise ValueError("need at least two samples to resample")
+    if len(t) < 4:
+        raise ValueError("need at least four samples to resample")
+    if method not in ("cubic", "linear"):
+        raise ValueError(f"method must be 'cubic' or 'linear', not {method!r}")
     dt = np.diff(t)
     bad = np.flatnonzero(~(dt > 0))
     if bad.size:
@@ -284,7 +309,10 @@ def resample_uniform(
         raise ValueError(f"gap of {dt[i]:.4g} s before sample {i + 1} (t={t[i + 1]:.6g} s) exceeds {gap:.4g} s; split the record there")
     n = int(np.floor((t[-1] - t[0]) * fs + 1e-9)) + 1
     tu = t[0] + np.arange(n) / fs
-    return tu, np.interp(tu, t, v)
+    tu = tu[tu <= t[-1]]
+    if method == "linear":
+        return tu, np.interp(tu, t, v)
+    return tu, CubicSpline(t, v, bc_type="not-a-knot", extrapolate=False)(tu)
 
 
 def is_uniform(t_s: ArrayLike, rel_tol: float = 1e-3) -> bool:
