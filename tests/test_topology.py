@@ -151,6 +151,15 @@ def _finish(d: Path, agg: Proc, even: Proc, odd: Proc, cli, ep_a: str) -> dict:
     found = json.loads(st.stdout)
     assert set(found) == {"aggregator", "worker-even", "worker-odd"}, found.keys()
     assert found["aggregator"]["aggregator"]["bad_batches"] == 0
+    # the live map over Zenoh, through the other router than the aggregator's
+    import zenoh
+    from ingest.zconf import open_session
+
+    with open_session([ep_a]) as s:
+        replies = [r.ok for r in s.get("busride/v1/map/geojson", timeout=10.0) if r.ok is not None]
+    assert len(replies) == 1
+    fc = json.loads(replies[0].payload.to_bytes())
+    assert fc["type"] == "FeatureCollection" and len(fc["features"]) == 192
     finals = {}
     for w in (even, odd):
         assert w.term() == 0
@@ -158,6 +167,9 @@ def _finish(d: Path, agg: Proc, even: Proc, odd: Proc, cli, ep_a: str) -> dict:
         assert finals[w.name]["publisher"]["unconfirmed"] == 0, finals[w.name]
     assert agg.term() == 0
     finals["aggregator"] = agg.final_status()
+    assert finals["aggregator"]["map"]["maps_written"] >= 2  # periodic + final
+    for p in (agg, even, odd):
+        assert "busride.run: status {" in p.text(since_start=False), f"{p.name}: no periodic status log line"
     assert (d / "aggregator" / "map" / "segments.geojson").exists()
     return finals
 
@@ -207,3 +219,15 @@ def test_fault_run_router_and_worker_killed_map_unchanged(tmp_path, net, baselin
     assert finals["worker-even"]["pipeline"]["replayed"] > 0, "the restarted worker did not rebuild from its archive"
     _assert_sharded_and_complete(tmp_path, baseline)
     _assert_maps_equal(the_map(tmp_path / "aggregator" / "segments.sqlite"), baseline["map"])
+
+
+def test_status_without_workers_is_one_line_error(tmp_path, procs, cli):
+    ep = _ep()
+    r = router("router", tmp_path, ep)
+    procs.append(r)
+    r.start("listening")
+    res = cli("status", "--connect", ep, "--timeout", "1")
+    assert res.returncode == 2
+    assert res.stderr.strip().splitlines() == [f"busride status: error: no busride run answered on busride/v1/status/* via {ep} within 1 s"]
+    res = cli("status", "--connect", ep, "--worker", "a/b")
+    assert res.returncode == 2 and "--worker" in res.stderr
