@@ -28,7 +28,6 @@ from __future__ import annotations
 
 import json
 import logging
-import math
 import threading
 import time
 from collections import OrderedDict
@@ -239,8 +238,15 @@ class StatusQueryable:
 
     def _handle(self, query: Any) -> None:
         try:
+            for attempt in range(3):  # counters are plain dicts other threads update: retry a torn copy
+                try:
+                    body = json.dumps(self.snapshot(), default=str).encode()
+                    break
+                except RuntimeError:
+                    if attempt == 2:
+                        raise
             # reply on our own key (the query may be a wildcard: `busride status` asks status/*)
-            query.reply(self.key, json.dumps(self.snapshot(), default=str).encode(), encoding="application/json")
+            query.reply(self.key, body, encoding="application/json")
         except Exception as exc:
             log.exception("status query failed")
             query.reply_err(f"internal error: {exc}".encode())
@@ -589,7 +595,3 @@ def _short(s: dict[str, Any]) -> dict[str, Any]:
     if "aggregator" in s:
         out["aggregator"] = {k: s["aggregator"][k] for k in ("batches", "passes", "bad_batches")}
     return out
-
-
-def _finite(x: float) -> bool:
-    return isinstance(x, float) and math.isfinite(x)
