@@ -4,6 +4,7 @@
   "services": {
     "router": {
       "image": "eclipse/zenoh:1.10.2",
+      "init": true,
       "command": [
         "--config",
         "/etc/zenoh/zenohd.json5"
