@@ -143,7 +143,7 @@ class FleetSim:
         t_fix = np.arange(n_fix) / p.gps.rate_hz
         s, v = prof.at(t_fix)
         x, y, h = it.position(s, self.network)
-        track = simulate_track(rng_for(p.seed, "gps", i), p.gps, t_fix, x, y, v, h)
+        track = _without_layovers(simulate_track(rng_for(p.seed, "gps", i), p.gps, t_fix, x, y, v, h), prof)
         bus_id = p.bus_ids[i] if p.bus_ids else f"{p.bus_prefix}{i:03d}"
         return BusPlan(i, bus_id, route, float(start_s), it, prof, clock, track, self._pass_plan(it, prof))
 
@@ -333,6 +333,23 @@ class FleetSim:
                                                           "fingerprint": self.network.fingerprint,
                                                           "sections": len(self.network.sections)}})
         return d
+
+
+def _without_layovers(track: GpsTrack, prof: SpeedProfile) -> GpsTrack:
+    """No fixes while a bus lays over at the terminus of a one-way route: the next trip starts at
+    the route's start, so the position jumps there at departure. Like a receiver switched off at
+    the terminus, the jump then spans the whole layover and stays physically possible (ingest
+    rejects fixes that move faster than any bus)."""
+    windows = [(e["t_arrive_s"], e["t_arrive_s"] + e["dwell_s"]) for e in prof.events if e["kind"] == "layover"]
+    if not windows:
+        return track
+    t = track.t_true_s
+    keep = np.ones(t.size, bool)
+    for a, b in windows:
+        keep &= ~((t > a) & (t <= b))
+    fields = {k: (v[keep] if isinstance(v, np.ndarray) and v.shape[:1] == t.shape else v) for k, v in vars(track).items()}
+    fields["n_dropped"] = track.n_dropped + int((~keep).sum())
+    return GpsTrack(**fields)
 
 
 def json_compact(obj: object) -> str:
