@@ -24,7 +24,7 @@ from busride import wire
 from busride.wire.schema import SCHEMA_MINOR, AccelBlock
 
 ROOT = Path(__file__).resolve().parents[1]
-SINGAPORE = ROOT / "tests" / "fixtures" / "singapore"
+SINGAPORE = ROOT / "busride" / "data" / "singapore"  # the shipped extract (tests/fixtures/singapore links here)
 FLEET = "bench"
 RATE_HZ = 750.0
 

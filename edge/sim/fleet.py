@@ -121,6 +121,8 @@ class FleetSim:
         self.surface = RoadSurface(params.seed, params.road)
         self._stop = threading.Event()
         self._done = False
+        self._acc: _truth.BriAccumulator | None = None
+        self.generated_s = 0.0
         self.fs_out = float(params.rate_hz)
         self.oversample = oversample_factor(self.fs_out, params.min_internal_hz)
         self.buses = [self._plan(i) for i in range(params.n_buses)]
@@ -141,7 +143,7 @@ class FleetSim:
         t_fix = np.arange(n_fix) / p.gps.rate_hz
         s, v = prof.at(t_fix)
         x, y, h = it.position(s, self.network)
-        track = simulate_track(rng_for(p.seed, "gps", i), p.gps, t_fix, x, y, v, h)
+        track = _without_layovers(simulate_track(rng_for(p.seed, "gps", i), p.gps, t_fix, x, y, v, h), prof)
         bus_id = p.bus_ids[i] if p.bus_ids else f"{p.bus_prefix}{i:03d}"
         return BusPlan(i, bus_id, route, float(start_s), it, prof, clock, track, self._pass_plan(it, prof))
 
@@ -225,6 +227,7 @@ class FleetSim:
             block += 1
         self._done = not self._stop.is_set()
         self._complete = k0 >= n_total
+        self.generated_s = k0 / self.fs_out          # bus-clock seconds generated (all buses)
 
     def _fix(self, bus: BusPlan, j: int) -> GpsFix:
         tr = bus.gps
@@ -250,6 +253,8 @@ class FleetSim:
             pp = bus.passes
             bri = self._acc.bri(b)
             for j in range(len(pp.segment_id)):
+                if not np.isfinite(bri[j]):
+                    continue                      # not reached: the run was stopped before this pass ended
                 t0, t1 = float(pp.t_enter[j]), float(pp.t_exit[j])
                 tt = np.linspace(t0, t1, 21)
                 _, vv = bus.profile.at(tt)
@@ -296,8 +301,9 @@ class FleetSim:
         return rows
 
     def write_truth(self, directory: str | Path) -> Path:
-        """Write the ground truth (runs the simulation first if it has not run to the end)."""
-        if not getattr(self, "_complete", False):
+        """Write the ground truth. Runs the simulation first if it never ran; after a stopped run
+        (``stop()``, SIGINT) it covers only the passes completed before the stop."""
+        if getattr(self, "_acc", None) is None:
             self.run()
         d = Path(directory)
         d.mkdir(parents=True, exist_ok=True)
@@ -322,10 +328,28 @@ class FleetSim:
                                               "buses": [{"bus_id": b.bus_id, "route": b.route.name, "start_s": b.start_s} for b in self.buses]})
         _truth.write_json(d / "params.json", {"format": "busride-sim-truth/1", "params": self.params.to_dict(),
                                               "time_scale": self.time_scale, "oversample": self.oversample,
+                                              "complete": bool(getattr(self, "_complete", False)), "generated_s": self.generated_s,
                                               "network": {"name": self.network.name, "epsg": self.network.epsg,
                                                           "fingerprint": self.network.fingerprint,
                                                           "sections": len(self.network.sections)}})
         return d
+
+
+def _without_layovers(track: GpsTrack, prof: SpeedProfile) -> GpsTrack:
+    """No fixes while a bus lays over at the terminus of a one-way route: the next trip starts at
+    the route's start, so the position jumps there at departure. Like a receiver switched off at
+    the terminus, the jump then spans the whole layover and stays physically possible (ingest
+    rejects fixes that move faster than any bus)."""
+    windows = [(e["t_arrive_s"], e["t_arrive_s"] + e["dwell_s"]) for e in prof.events if e["kind"] == "layover"]
+    if not windows:
+        return track
+    t = track.t_true_s
+    keep = np.ones(t.size, bool)
+    for a, b in windows:
+        keep &= ~((t > a) & (t <= b))
+    fields = {k: (v[keep] if isinstance(v, np.ndarray) and v.shape[:1] == t.shape else v) for k, v in vars(track).items()}
+    fields["n_dropped"] = track.n_dropped + int((~keep).sum())
+    return GpsTrack(**fields)
 
 
 def json_compact(obj: object) -> str:

@@ -21,6 +21,8 @@ import numpy as np
 
 H_AFTER = 2          # positions needed after a boundary before its time is estimated
 W = 2 * H_AFTER + 4  # ring buffer of (t, s) per bus
+RELABEL_M = 15.0     # a position this close after a junction node may be relabelled to a sibling section
+LOOP_FACTOR, LOOP_SLACK_M = 2.0, 60.0  # path vs straight line between consecutive positions
 
 
 @dataclass(frozen=True)
@@ -140,11 +142,11 @@ class CrossingTracker:
     def _begin_run(self, b: int, t: float, sec: int, off: float) -> None:
         self.active[b] = True
         self.sec[b], self.off[b] = sec, off
-        self.cur_seg[b] = int(self.seg.segment_index(np.array([sec]), np.array([off]))[0])
+        self.cur_seg[b] = int(self.seg.sec_seg0[sec]) + self.seg.cur_k(sec, off)
         self.s[b] = 0.0
         self.count[b] = 0
         self.open_n[b], self.open_d2[b] = 0, 0.0
-        self._push_ring(np.array([b]), np.array([t]))
+        self._push_one(b, t)
         self.chains.setdefault(b, []).append(_Rec(int(self.cur_seg[b]), t, False, 0.0))
 
     def _event(self, b: int, t: float, ns: int, no: float, same: bool) -> list[Crossing]:
@@ -157,6 +159,21 @@ class CrossingTracker:
                 entered.append((int(seg.sec_seg0[ps] + k), seg.bin_edge(ps, k) - po))
         else:
             secs = self.graph.path_sections(int(seg.sec_end[ps]), int(seg.sec_start[ns]))
+            if po < RELABEL_M and seg.cur_k(ps, po) == 0 and self.chains[b] and self.chains[b][-1].seg == seg.sec_seg0[ps]:
+                # the bus was put on ps just after a junction node, but what came next shows it
+                # took another section out of that node: relabel instead of driving round the block
+                alt = self.graph.path_sections(int(seg.sec_start[ps]), int(seg.sec_start[ns]))
+                if alt is not None:
+                    d_alt = float(sum(seg.sec_length[x] for x in alt))
+                    d_cur = (float(seg.sec_length[ps]) - po + float(sum(seg.sec_length[x] for x in secs))) if secs is not None else math.inf
+                    if d_alt + 1.0 < d_cur - po:
+                        first = alt[0] if alt else ns
+                        r = self.chains[b][-1]
+                        r.seg = int(seg.sec_seg0[first])
+                        self.s[b] -= po
+                        self.sec[b], self.off[b] = first, 0.0
+                        self.cur_seg[b] = r.seg
+                        return self._event(b, t, ns, no, first == ns)
             if secs is None or seg.sec_reverse[ps] == ns:
                 # not connected within the radius (or a U-turn in mid-block): end the run here, start anew
                 out = self._end_run(b)
@@ -172,6 +189,19 @@ class CrossingTracker:
                 if s2 != ns:
                     acc += seg.sec_length[s2]
             total = acc + no
+            # a path much longer than the straight line between the two positions is not what a
+            # bus does between two fixes (an inconsistent fixed-lag decision): no bogus crossings
+            a = seg.section_xy(ps)
+            c = seg.section_cum(ps)
+            p0 = np.array([np.interp(po, c, a[:, 0]), np.interp(po, c, a[:, 1])])
+            a = seg.section_xy(ns)
+            c = seg.section_cum(ns)
+            p1 = np.array([np.interp(no, c, a[:, 0]), np.interp(no, c, a[:, 1])])
+            straight = float(np.hypot(*(p1 - p0)))
+            if total > LOOP_FACTOR * straight + LOOP_SLACK_M:
+                out = self._end_run(b)
+                self._begin_run(b, t, ns, no)
+                return out
         s0 = float(self.s[b])
         idx = int(self.count[b])  # ring index the new position will get
         ch = self.chains[b]
@@ -186,9 +216,16 @@ class CrossingTracker:
             ch.append(_Rec(sg, bd, True, s0 + d))
         self.s[b] = s0 + max(total, 0.0)
         self.sec[b], self.off[b] = ns, no
-        self.cur_seg[b] = int(seg.segment_index(np.array([ns]), np.array([no]))[0])
-        self._push_ring(np.array([b]), np.array([t]))
+        self.cur_seg[b] = int(seg.sec_seg0[ns]) + seg.cur_k(ns, no)
+        self._push_one(b, t)
         return []
+
+    def _push_one(self, b: int, t: float) -> None:
+        pos = int(self.count[b]) % W
+        self.rt[b, pos] = t
+        self.rs[b, pos] = self.s[b]
+        self.count[b] += 1
+        self.last_t[b] = t
 
     def _close_counts(self, b: int) -> None:
         r = self.chains[b][-1]
@@ -197,27 +234,35 @@ class CrossingTracker:
 
     # ---- boundary times -------------------------------------------------------------------------
     def _boundary_time(self, b: int, bd: _Boundary, final: bool) -> None:
+        # plain floats: the window has at most W points, numpy's per-call cost would dominate
         n = int(self.count[b])
         lo = max(0, bd.idx - H_AFTER - 1, n - W)
         hi = min(n, bd.idx + H_AFTER + 1)
-        ii = np.arange(lo, hi)
-        t = self.rt[b, ii % W]
-        s = self.rs[b, ii % W]
+        rt, rs = self.rt[b].tolist(), self.rs[b].tolist()
+        t = [rt[i % W] for i in range(lo, hi)]
+        s = [rs[i % W] for i in range(lo, hi)]
+        m = len(t)
         j = bd.idx - lo  # position of the first fix after the boundary in the window
-        if j <= 0 or j >= len(t):
-            bd.t, bd.sigma = float(t[min(max(j, 0), len(t) - 1)]), 1.0
+        if m == 0:
+            bd.t, bd.sigma = float(self.last_t[b]), 1.0
+            return
+        if j <= 0 or j >= m:
+            bd.t, bd.sigma = float(t[min(max(j, 0), m - 1)]), 1.0
             return
         t0, t1, s0, s1 = t[j - 1], t[j], s[j - 1], s[j]
         dt = max(t1 - t0, 1e-6)
-        tm = t.mean()
-        v = ((t - tm) * (s - s.mean())).sum() / max(((t - tm) ** 2).sum(), 1e-9) if len(t) >= 3 else (s1 - s0) / dt
+        tm, sm = sum(t) / m, sum(s) / m
+        if m >= 3:
+            stt = sum((x - tm) ** 2 for x in t)
+            v = sum((x - tm) * (y - sm) for x, y in zip(t, s)) / max(stt, 1e-9)
+        else:
+            v = (s1 - s0) / dt
         # a constant-velocity line is only right if the bus really moves through the whole window
-        moving = len(t) >= 3 and v > 0.5 and np.all(np.diff(s) > 0.2 * v * np.diff(t))
+        moving = m >= 3 and v > 0.5 and all(s[i + 1] - s[i] > 0.2 * v * (t[i + 1] - t[i]) for i in range(m - 1))
         if moving:
-            a = s.mean()
-            tb = tm + (bd.sb - a) / v
+            tb = tm + (bd.sb - sm) / v
             bd.t = float(min(max(tb, t0), t1))
-            bd.sigma = float(min(self.sigma_m / math.sqrt(len(t)) / v, dt))
+            bd.sigma = float(min(self.sigma_m / math.sqrt(m) / v, dt))
         else:
             f = (bd.sb - s0) / (s1 - s0) if s1 > s0 else 1.0
             bd.t = float(t0 + min(max(f, 0.0), 1.0) * dt)
