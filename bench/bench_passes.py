@@ -26,7 +26,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from pipeline.passes._science import WkFilter  # noqa: E402
 from pipeline.passes.aggregate import SegmentAggregate, finalize  # noqa: E402
-from pipeline.passes.crossing import Crossing  # noqa: E402
+from pipeline.matching.crossings import Crossing  # noqa: E402
 from pipeline.passes.exports import passes_csv, passes_rows  # noqa: E402
 from pipeline.passes.windowing import Windowing  # noqa: E402
 from storage.segments import AggregateRecord, PassRecord, SegmentRecord, SegmentStore  # noqa: E402

@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 
 from pipeline.passes._science import PAPER_TABLE8
-from pipeline.passes.crossing import Crossing
+from pipeline.matching.crossings import Crossing
 from pipeline.passes.pass_ import FLAG_ORDER, Pass
 from pipeline.passes.windowing import Windowing
 from tests.passes_synth import feed_blocks, make_run

@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 
 from edge.sources.base import AccelChunk
-from pipeline.passes.crossing import Crossing
+from pipeline.matching.crossings import Crossing
 from pipeline.passes.windowing import Windowing
 
 

@@ -34,12 +34,12 @@ class Crossing:
     segment_id: str
     t_enter_s: float
     t_exit_s: float
-    sigma_enter_s: float
-    sigma_exit_s: float
-    mean_speed_mps: float
-    n_fixes: int
-    gps_quality: float       # 1/(1+(rms fix-to-road offset / 10 m)²): 1 on the line, 0.5 at 10 m rms
-    complete: bool
+    sigma_enter_s: float = 0.0
+    sigma_exit_s: float = 0.0
+    mean_speed_mps: float = math.nan
+    n_fixes: int = 0
+    gps_quality: float = 1.0  # 1/(1+(rms fix-to-road offset / 10 m)²): 1 on the line, 0.5 at 10 m rms
+    complete: bool = True     # (defaults: a hand-made crossing, e.g. in tests, is a clean full pass)
     length_m: float = math.nan
     rms_offset_m: float = math.nan
 

@@ -8,7 +8,7 @@ Public API (see docs/map.md):
 
 from pipeline.passes.aggregate import SegmentAggregate, aggregate_passes, finalize, merge, merge_all
 from pipeline.passes.alongtrack import AlongTrackMatcher
-from pipeline.passes.crossing import Crossing
+from pipeline.matching.crossings import Crossing  # re-exported: the one crossing record
 from pipeline.passes.exports import PriorityPolicy, passes_rows, priorities, priority_score
 from pipeline.passes.mapping import feature_collection, serve_map_queryable, write_map
 from pipeline.passes.pass_ import FLAG_ORDER, FlagRules, Pass

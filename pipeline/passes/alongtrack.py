@@ -14,7 +14,7 @@ from typing import Any
 
 import numpy as np
 
-from pipeline.passes.crossing import Crossing
+from pipeline.matching.crossings import Crossing
 from pipeline.passes.windowing import _haversine
 from storage.segments import SegmentRecord
 
