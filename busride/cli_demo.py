@@ -3,11 +3,11 @@
 from __future__ import annotations
 
 import argparse
-import datetime as _dt
 import sys
 from pathlib import Path
 
 from busride.errors import UserError
+from busride.timeparse import parse_utc_ns
 
 
 def register(subparsers: argparse._SubParsersAction) -> None:
@@ -25,8 +25,9 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     p.add_argument("--duration", type=float, default=1200.0, metavar="S", help="simulated seconds per bus")
     p.add_argument("--seed", type=int, default=1, help="random seed (same seed → same city, same fleet)")
     p.add_argument("--rate", type=float, default=750.0, metavar="HZ", help="seat accelerometer rate")
-    p.add_argument("--start", metavar="ISO", help="UTC time of simulated t=0 (default: just before now, "
-                   "so that ingest's clock window accepts it)")
+    p.add_argument("--start", metavar="T", help="UTC time of simulated t=0, ISO 8601 (2026-12-01T08:00:00Z; no offset = UTC) "
+                   "or unix seconds, rounded down to the second (default: just before now, so that ingest's clock "
+                   "window accepts it)")
     p.add_argument("--calibration-profiles", type=int, default=60, metavar="N",
                    help="generated profiles for the model-derived calibration table")
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
@@ -48,14 +49,8 @@ def _cmd_demo(args: argparse.Namespace) -> int:
     if args.calibration_profiles < 1:
         raise UserError(f"--calibration-profiles must be ≥ 1, got {args.calibration_profiles}")
     start_ns = None
-    if args.start:
-        try:
-            t = _dt.datetime.fromisoformat(args.start.replace("Z", "+00:00"))
-        except ValueError:
-            raise UserError(f"--start {args.start!r}: expected ISO 8601 like 2026-12-01T08:00:00Z") from None
-        if t.tzinfo is None:
-            t = t.replace(tzinfo=_dt.timezone.utc)
-        start_ns = int(t.timestamp()) * 10**9
+    if args.start:  # whole seconds: simulated t=0 on a second boundary, as before
+        start_ns = parse_utc_ns(args.start, "--start") // 10**9 * 10**9
     opts = DemoOptions(out_dir=Path(args.out), buses=args.buses, duration_s=args.duration, seed=args.seed,
                        rate_hz=args.rate, start_ns=start_ns, calibration_profiles=args.calibration_profiles,
                        progress=not args.no_progress and sys.stderr.isatty())

@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import argparse
-import datetime as _dt
 import json
 import logging
 import signal
@@ -12,6 +11,7 @@ import threading
 import time
 
 from busride.errors import UserError
+from busride.timeparse import parse_utc_ns
 
 log = logging.getLogger("busride.ingest")
 
@@ -106,23 +106,6 @@ def _cmd_ingest(args: argparse.Namespace) -> int:
 
 # ------------------------------------------------------------------------------------------ replay
 
-def parse_time(text: str, what: str) -> int:
-    """ISO 8601 (``2026-05-01T08:00:00Z``), unix seconds (``1777622400.5``) or ns (≥ 1e15) -> ns."""
-    t = text.strip()
-    try:
-        v = float(t)
-        return int(v) if abs(v) >= 1e15 else int(round(v * 1e9))
-    except ValueError:
-        pass
-    try:
-        dt = _dt.datetime.fromisoformat(t.replace("Z", "+00:00"))
-    except ValueError:
-        raise UserError(f"{what} {text!r}: not a time (ISO 8601 like 2026-05-01T08:00:00Z, or unix seconds)") from None
-    if dt.tzinfo is None:
-        dt = dt.replace(tzinfo=_dt.timezone.utc)
-    return int(round(dt.timestamp() * 1e9))
-
-
 def _register_replay(subparsers) -> None:
     p = subparsers.add_parser(
         "replay", help="replay MCAP archives in event-time order: list them, or publish them back over Zenoh",
@@ -137,8 +120,8 @@ def _register_replay(subparsers) -> None:
     pace = p.add_mutually_exclusive_group()
     pace.add_argument("--speed", type=float, default=1.0, help="pacing factor on event time (2 = twice as fast; default 1)")
     pace.add_argument("--asap", action="store_true", help="publish as fast as possible (no pacing)")
-    p.add_argument("--from", dest="from_", metavar="T", help="only event times >= T (ISO 8601 or unix seconds)")
-    p.add_argument("--to", metavar="T", help="only event times < T")
+    p.add_argument("--from", dest="from_", metavar="T", help="only event times >= T (ISO 8601, no offset = UTC; or unix seconds; or ns if ≥ 1e15)")
+    p.add_argument("--to", metavar="T", help="only event times < T (same forms as --from)")
     p.add_argument("--bus", nargs="+", metavar="B", help="only these buses")
     p.add_argument("--stream", nargs="+", choices=("accel", "gps", "status"), default=["accel", "gps"],
                    help="streams to replay (default: accel gps)")
@@ -167,8 +150,8 @@ def _cmd_replay(args: argparse.Namespace) -> int:
         raise UserError(f"{', '.join(args.paths)}: no *.mcap files found")
     if args.speed is not None and args.speed <= 0:
         raise UserError(f"--speed must be positive, got {args.speed}")
-    f = ReplayFilter(from_ns=parse_time(args.from_, "--from") if args.from_ else None,
-                     to_ns=parse_time(args.to, "--to") if args.to else None, buses=args.bus, streams=args.stream)
+    f = ReplayFilter(from_ns=parse_utc_ns(args.from_, "--from") if args.from_ else None,
+                     to_ns=parse_utc_ns(args.to, "--to") if args.to else None, buses=args.bus, streams=args.stream)
     if args.pipeline:
         if args.publish:
             raise UserError("--pipeline and --publish are alternatives: re-process in-process, or publish over Zenoh")
