@@ -113,7 +113,7 @@ def bench_store_size(n: int = 100_000) -> None:
 def bench_latency(repeats: int = 20) -> None:
     import zenoh
 
-    from pipeline.passes.alongtrack import AlongTrackMatcher
+    from pipeline.matching.survey import SurveyMatcher
     from pipeline.passes.mapping import serve_map_queryable
     from pipeline.passes.stage import PipelineStage
     from tests.conftest import free_tcp_port
@@ -129,7 +129,7 @@ def bench_latency(repeats: int = 20) -> None:
 
     with tempfile.TemporaryDirectory() as d:
         st = SegmentStore(Path(d) / "s.db")
-        stage = PipelineStage(None, None, st, matcher_factory=lambda _n: AlongTrackMatcher())
+        stage = PipelineStage(None, None, st, matcher_factory=lambda _n: SurveyMatcher())
         server, client = session(listen=ep), None
         q = serve_map_queryable(server, st)
         try:

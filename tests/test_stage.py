@@ -7,7 +7,7 @@ import numpy as np
 
 from busride.wire import decode, encode_accel, encode_gps, key
 from edge.sources.base import AccelChunk, GpsFix
-from pipeline.passes.alongtrack import AlongTrackMatcher
+from pipeline.matching.survey import SurveyMatcher
 from pipeline.passes.stage import PipelineStage
 from storage.segments import SegmentStore
 from tests.passes_synth import make_run
@@ -34,7 +34,7 @@ def _store_contents(st):
 
 def _run_stage(path, msgs):
     with SegmentStore(path) as st:
-        stage = PipelineStage(None, None, st, matcher_factory=lambda _n: AlongTrackMatcher())
+        stage = PipelineStage(None, None, st, matcher_factory=lambda _n: SurveyMatcher())
         for m in msgs:
             stage.on_message(m)
         stage.flush()
@@ -93,7 +93,7 @@ def test_network_segments_reach_store_and_map(tmp_path):
     from tests.conftest import FIXTURES
     net = load_network(FIXTURES / "coquimbo" / "links_cut.geojson")
     with SegmentStore(tmp_path / "s.db") as st:
-        PipelineStage(net, None, st, matcher_factory=lambda _n: AlongTrackMatcher())
+        PipelineStage(net, None, st, matcher_factory=lambda _n: SurveyMatcher())
         segs = st.segments()
         assert len(segs) == len(list(net.segments())) > 100
         assert all(s.geometry["type"] == "LineString" and len(s.geometry["coordinates"]) >= 2 for s in segs)
@@ -106,7 +106,7 @@ def test_batched_messages_equal_one_by_one(tmp_path):
     msgs = sorted(sum((_messages(r, f"bus{i}") for i, r in enumerate(runs)), []), key=lambda m: m.t_ns)
     ref, _ = _run_stage(tmp_path / "a.db", msgs)
     with SegmentStore(tmp_path / "b.db") as st:
-        stage = PipelineStage(None, None, st, matcher_factory=lambda _n: AlongTrackMatcher())
+        stage = PipelineStage(None, None, st, matcher_factory=lambda _n: SurveyMatcher())
         for i in range(0, len(msgs), 20):  # batches as ingest might deliver them
             stage.on_messages(msgs[i:i + 20])
         stage.flush()
@@ -118,7 +118,7 @@ def test_gap_and_bad_input_keep_the_stage_running(tmp_path):
     run = make_run(duration_s=60, fs=100, seed=8)
     msgs = _messages(run, "bus1")
     with SegmentStore(tmp_path / "s.db") as st:
-        stage = PipelineStage(None, None, st, matcher_factory=lambda _n: AlongTrackMatcher())
+        stage = PipelineStage(None, None, st, matcher_factory=lambda _n: SurveyMatcher())
         dropped = [m for m in msgs if m.stream == "accel" and m.seq == 25]
         for m in msgs:
             if m in dropped:

@@ -65,3 +65,55 @@ def test_bad_input():
         survey_crossings("x", [0.0, 2.0, 1.0], [1.3, 1.3, 1.3], [103.8, 103.8, 103.8])
     with pytest.raises(ValueError, match="segment length"):
         survey_crossings("x", [0.0, 1.0], [1.3, 1.3], [103.8, 103.8], segment_length=0)
+
+
+@pytest.mark.parametrize("with_speed", [True, False])
+def test_streaming_matcher_equals_batch_however_batched(trip, with_speed):
+    """SurveyMatcher (used by the pipeline stage) fed in random chunks, several buses interleaved,
+    gives exactly the batch function's crossings."""
+    from pipeline.matching.survey import SurveyMatcher
+    from pipeline.network.geom import utm_epsg
+    rp, tr, *_ = trip
+    sp = tr.speed if with_speed else None
+    ref = survey_crossings("b1", tr.t_s, tr.lat, tr.lon, sp)
+    epsg = utm_epsg(float(np.nanmedian(tr.lon)), float(np.nanmedian(tr.lat)))
+    m = SurveyMatcher(epsg=epsg)
+    rng = np.random.default_rng(1)
+    got, i = [], 0
+    while i < len(tr.t_s):
+        sl = slice(i, i + int(rng.integers(1, 30)))
+        n = len(tr.t_s[sl])
+        buses = ["b1"] * n + ["b2"] * n  # a second bus on the same trace, same push
+        got += m.push(buses, np.r_[tr.t_s[sl], tr.t_s[sl]], np.r_[tr.lat[sl], tr.lat[sl]], np.r_[tr.lon[sl], tr.lon[sl]],
+                      None if sp is None else np.r_[sp[sl], sp[sl]])
+        if i == 0:
+            got += m.push("b1", tr.t_s[sl], tr.lat[sl], tr.lon[sl])  # a re-send: dropped
+        i = sl.stop
+    got += m.flush()
+    assert [c for c in got if c.bus_id == "b1"] == ref
+    b2 = [c for c in got if c.bus_id == "b2"]
+    assert [(c.t_enter_s, c.t_exit_s) for c in b2] == [(c.t_enter_s, c.t_exit_s) for c in ref]
+    assert b2[0].segment_id == "survey:b2:0"
+    # every piece has a track geometry from its entry to its exit point, with the right chainage
+    for c in ref:
+        s = m.segments[c.segment_id]
+        assert s.lonlat.shape[0] >= 2 and s.length_m == pytest.approx(c.length_m)
+        assert s.chainage_from_m == 100.0 * int(c.segment_id.split(":")[-1])
+    k = len(ref) // 2
+    a, b = m.segments[ref[k].segment_id].lonlat, m.segments[ref[k + 1].segment_id].lonlat
+    assert np.array_equal(a[-1], b[0])  # pieces meet at the interpolated boundary point
+
+
+def test_streaming_lag_is_bounded(trip):
+    """A live stage gets each crossing at most a few fixes after the boundary (not only at flush)."""
+    from pipeline.matching.survey import MARGIN, SurveyMatcher
+    rp, tr, *_ = trip
+    m = SurveyMatcher()
+    lags = []
+    for i in range(len(tr.t_s)):
+        for c in m.push("b", tr.t_s[i], tr.lat[i], tr.lon[i], tr.speed[i]):
+            lags.append(tr.t_s[i] - c.t_exit_s)
+    assert len(lags) >= 0.9 * rp.length_m / 100 - 2
+    # at 1 Hz: MARGIN fixes for the outlier decision, MARGIN kept fixes for the distance, the fix past
+    # the boundary, and the odd outlier dropped in between
+    assert max(lags) <= 2 * MARGIN + 4

@@ -1,13 +1,12 @@
 """Passes: per-bus windowing, BRI/IRI per 100 m pass, aggregation, map, exports, survey.
 
 Public API (see docs/map.md):
-    Windowing, Pass, FlagRules, FLAG_ORDER, Crossing, AlongTrackMatcher, PipelineStage,
+    Windowing, Pass, FlagRules, FLAG_ORDER, Crossing, PipelineStage,
     SegmentAggregate, aggregate_passes, merge, finalize, write_map, feature_collection,
     serve_map_queryable, priorities, run_survey
 """
 
 from pipeline.passes.aggregate import SegmentAggregate, aggregate_passes, finalize, merge, merge_all
-from pipeline.passes.alongtrack import AlongTrackMatcher
 from pipeline.matching.crossings import Crossing  # re-exported: the one crossing record
 from pipeline.passes.exports import PriorityPolicy, passes_rows, priorities, priority_score
 from pipeline.passes.mapping import feature_collection, serve_map_queryable, write_map
@@ -17,7 +16,7 @@ from pipeline.passes.survey import run_survey
 from pipeline.passes.windowing import Windowing
 
 __all__ = [
-    "AlongTrackMatcher", "Crossing", "FLAG_ORDER", "FlagRules", "Pass", "PipelineStage", "PriorityPolicy",
+    "Crossing", "FLAG_ORDER", "FlagRules", "Pass", "PipelineStage", "PriorityPolicy",
     "SegmentAggregate", "Windowing", "aggregate_passes", "feature_collection", "finalize", "merge", "merge_all",
     "passes_rows", "priorities", "priority_score", "run_survey", "segments_from_network", "serve_map_queryable",
     "write_map",

@@ -159,7 +159,8 @@ def _survey(a: argparse.Namespace) -> int:
     from tqdm import tqdm
     n_events = sum(int(y.size / acc.rate_hz) + 1 for _, y in acc.runs) + tg.size
     with tqdm(total=n_events, unit="rec", file=sys.stderr, disable=not sys.stderr.isatty(), desc="survey") as bar:
-        result = run_survey(iter(src), net, a.bus_type, cal, interval_m=a.interval_m, progress=bar)
+        result = run_survey(iter(src), net, a.bus_type, cal, interval_m=a.interval_m, progress=bar,
+                            trip_id=Path(a.gps).stem)
     if a.format == "json":
         sys.stdout.write(to_json(result) + "\n")
     elif a.format == "csv":

@@ -221,7 +221,7 @@ class PipelineStage:
         if not new:
             return
         known = getattr(self.matcher, "segments", {}) or {}
-        recs = [known[s] for s in sorted(new) if s in known]
+        recs = segments_from_network([known[s] for s in sorted(new) if s in known])
         if recs:
             self.store.upsert_segments(recs)
         self._known_segments.update(new)

@@ -1,7 +1,8 @@
 """One recording, offline: the same stages as the live pipeline (windowing, matching, passes).
 
 With a network, the network's matcher cuts the run into its segments; without, the track is cut
-into consecutive 100 m pieces by distance travelled (`AlongTrackMatcher`).
+into consecutive 100 m pieces by distance travelled (`pipeline.matching.survey.SurveyMatcher`, the
+one survey-mode implementation, also behind `busride match` without a network).
 """
 
 from __future__ import annotations
@@ -9,7 +10,7 @@ from __future__ import annotations
 import math
 from typing import Any, Iterable
 
-from pipeline.passes.alongtrack import AlongTrackMatcher
+from pipeline.matching.survey import SurveyMatcher
 from pipeline.passes.pass_ import Pass
 from pipeline.passes.stage import PipelineStage
 
@@ -18,14 +19,15 @@ SURVEY_COLUMNS = ["start_m", "end_m", "segment_id", "t_enter", "t_exit", "speed_
 
 def run_survey(records: Iterable[Any], network: Any = None, bus_type: str = "default",
                calibration: Any = None, bus_id: str = "survey", interval_m: float = 100.0,
-               progress: Any = None) -> dict[str, Any]:
+               progress: Any = None, trip_id: str | None = None) -> dict[str, Any]:
     """``records``: the edge's source records (`AccelChunk`/`GpsFix`, e.g. from
     `edge.sources.files.FileSource`) of one bus in bus-clock order — the same path the live stage
-    takes for plain records."""
+    takes for plain records. ``trip_id`` names the trip in survey segment ids
+    (``survey:<trip>:<k>``; default: ``bus_id``)."""
     tables = {bus_type: calibration} if calibration is not None else None
     collected: list[Pass] = []
     if network is None:
-        matcher = AlongTrackMatcher(interval_m, id_format="at-{k:05d}")
+        matcher = SurveyMatcher(interval_m, trip_ids={bus_id: trip_id or bus_id})
         factory = lambda _net: matcher  # noqa: E731
     else:
         factory = None
