@@ -101,15 +101,31 @@ def test_match_gpx_and_survey(sg_net, cli, tmp_path):
     assert rows[0]["segment_id"] == "survey:t:0" and len(rows) == pytest.approx(path("317-1").length_m / 250, abs=2)
 
 
+def test_match_survey_two_buses_in_one_csv(cli, tmp_path):
+    """A bus_id column: each bus is its own survey trip (rows may interleave)."""
+    _, tr = _trace_csv(tmp_path, seed=3)
+    n = len(tr.t_s)
+    rows = ["t_s,bus_id,lat,lon,speed"]
+    for i in range(n):
+        rows += [f"{tr.t_s[i]:.1f},b{j},{tr.lat[i]:.7f},{tr.lon[i]:.7f},{tr.speed[i]:.2f}" for j in (1, 2)]
+    f = tmp_path / "two.csv"
+    f.write_text("\n".join(rows) + "\n")
+    out = list(csv.DictReader(io.StringIO(cli("match", str(f), check=True).stdout)))
+    b1 = [r for r in out if r["bus_id"] == "b1"]
+    b2 = [r for r in out if r["bus_id"] == "b2"]
+    assert len(b1) == len(b2) > 20 and b1[1]["segment_id"] == "survey:b1:1"
+    assert [r["t_exit_s"] for r in b1] == [r["t_exit_s"] for r in b2]
+
+
 def test_match_errors(sg_net, cli, tmp_path):
     out, _ = sg_net
     bad = tmp_path / "bad.csv"
     bad.write_text("t_s,lat,lon\n0,1.36,103.86\n1,abc,103.86\n")
     p = cli("match", str(bad), "--network", str(out))
-    assert p.returncode == 2 and "bad.csv line 3: bad lat/lon" in p.stderr
+    assert p.returncode == 2 and "bad.csv line 3: lat 'abc' is not a finite number" in p.stderr
     bad.write_text("time,x,y\n0,1,2\n")
     p = cli("match", str(bad), "--network", str(out))
-    assert p.returncode == 2 and "missing column(s) lat, lon" in p.stderr
+    assert p.returncode == 2 and "bad.csv: no lat or lon column" in p.stderr
     f, _ = _trace_csv(tmp_path)
     p = cli("match", str(f), "--network", str(out), "--route", "999-9")
     assert p.returncode == 2 and "999-9" in p.stderr

@@ -146,3 +146,17 @@ def test_lines_resample_jittered_stream_and_gps():
 def test_lines_errors(text, match):
     with pytest.raises(UserError, match=match):
         list(LineSource("b1", io.StringIO(text), rate_hz=100.0))
+
+
+def test_gps_csv_with_bus_column_times_increase_per_bus(tmp_path):
+    """A trace file of several buses (``busride match``): rows interleaved, time order per bus."""
+    p = tmp_path / "fleet.csv"
+    p.write_text("t_s,bus_id,lat,lon\n0,b1,1.30,103.8\n0,b2,1.31,103.8\n1,b1,1.3001,103.8\n1,b2,1.3101,103.8\n")
+    g = read_gps(p)
+    assert list(g["bus_id"]) == ["b1", "b2", "b1", "b2"] and list(g["t_s"]) == [0, 0, 1, 1]
+    p.write_text("t_s,bus_id,lat,lon\n0,b1,1.30,103.8\n5,b2,1.31,103.8\n3,b2,1.3001,103.8\n")
+    with pytest.raises(UserError, match=r"fleet\.csv line 4: time 3 does not increase \(previous 5\)"):
+        read_gps(p)
+    p.write_text("t,x,y\n0,1,2\n")
+    with pytest.raises(UserError, match=r"fleet\.csv: no lat or lon column \(looked for lat: lat, latitude"):
+        read_gps(p)

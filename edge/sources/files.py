@@ -51,6 +51,7 @@ _GPS_ALIASES = {
     "course": ("course", "course_deg", "bearing", "bearing_deg", "heading", "heading_deg", "cog"),
     "alt": ("alt", "altitude", "altitude_m", "ele", "elevation", "alt_m"),
 }
+_BUS_NAMES = ("bus_id", "bus")
 
 
 def _read_csv(path: Path, what: str) -> pd.DataFrame:
@@ -87,8 +88,9 @@ def _time_column(df: pd.DataFrame, path: Path, given: str | None) -> str:
     return c
 
 
-def parse_times(values: pd.Series, path: Path, column: str) -> np.ndarray:
-    """Times as float seconds: numbers as they are, ISO 8601 as seconds since 1970 (UTC)."""
+def parse_times(values: pd.Series, path: Path, column: str, groups: np.ndarray | None = None) -> np.ndarray:
+    """Times as float seconds: numbers as they are, ISO 8601 as seconds since 1970 (UTC). They must
+    increase row by row — within each group when ``groups`` (e.g. a bus id per row) is given."""
     num = pd.to_numeric(values, errors="coerce")
     if pd.notna(num.iloc[0]):  # the first row decides: numbers (seconds) or ISO 8601
         if num.isna().any():
@@ -104,10 +106,13 @@ def parse_times(values: pd.Series, path: Path, column: str) -> np.ndarray:
     if not np.all(np.isfinite(t)):
         bad = int(np.flatnonzero(~np.isfinite(t))[0])
         raise UserError(f"{path} line {bad + 2}: {column} is not a finite number")
-    d = np.diff(t)
-    if np.any(d <= 0):
-        bad = int(np.flatnonzero(d <= 0)[0]) + 1
-        raise UserError(f"{path} line {bad + 2}: time {values.iloc[bad]} does not increase (previous {values.iloc[bad - 1]})")
+    order = np.arange(t.size) if groups is None else np.argsort(groups, kind="stable")
+    d = np.diff(t[order])
+    same = np.ones(d.size, bool) if groups is None else groups[order][1:] == groups[order][:-1]
+    if np.any((d <= 0) & same):
+        k = int(np.flatnonzero((d <= 0) & same)[0])
+        bad, prev = int(order[k + 1]), int(order[k])
+        raise UserError(f"{path} line {bad + 2}: time {values.iloc[bad]} does not increase (previous {values.iloc[prev]})")
     return t
 
 
@@ -207,16 +212,22 @@ def read_accel_csv(path: str | Path, *, vertical_axis: str | None = None, time_c
 
 
 def read_gps_csv(path: str | Path, *, time_column: str | None = None) -> pd.DataFrame:
-    """GPS CSV -> DataFrame[t_s, lat, lon, speed, hdop, course, alt] (NaN where not given)."""
+    """GPS CSV -> DataFrame[t_s, lat, lon, speed, hdop, course, alt] (NaN where not given), plus
+    ``bus_id`` (str) when the file has a ``bus_id``/``bus`` column: a trace file of several buses
+    (``busride match``), whose times must increase per bus."""
     path = Path(path)
     df = _read_csv(path, "GPS")
+    missing = [n for n in ("lat", "lon") if _find(df, _GPS_ALIASES[n]) is None]
+    if missing:
+        looked = "; ".join(f"{n}: {', '.join(_GPS_ALIASES[n])}" for n in missing)
+        raise UserError(f"{path}: no {' or '.join(missing)} column (looked for {looked}; columns: {', '.join(df.columns)})")
     tcol = _time_column(df, path, time_column)
-    out = pd.DataFrame({"t_s": parse_times(df[tcol], path, tcol)})
+    bcol = _find(df, _BUS_NAMES)
+    bus = None if bcol is None else df[bcol].fillna("").astype(str).str.strip().to_numpy()
+    out = pd.DataFrame({"t_s": parse_times(df[tcol], path, tcol, groups=bus)})
     for name, aliases in _GPS_ALIASES.items():
         c = _find(df, aliases)
         if c is None:
-            if name in ("lat", "lon"):
-                raise UserError(f"{path}: no {name} column (looked for {', '.join(aliases)})")
             out[name] = np.nan
             continue
         if name in ("lat", "lon"):
@@ -224,6 +235,8 @@ def read_gps_csv(path: str | Path, *, time_column: str | None = None) -> pd.Data
         else:
             out[name] = pd.to_numeric(df[c], errors="coerce").to_numpy(np.float64)  # blank = not reported
     _check_latlon(out, path, lambda i: i + 2)
+    if bus is not None:
+        out["bus_id"] = bus
     return out
 
 

@@ -57,7 +57,8 @@ def register(subparsers) -> None:
                               description="Map-match a GPS trace onto a NET file's segments with the online HMM "
                                           "matcher and estimate segment entry/exit times. Without --network, "
                                           "survey mode: segments by along-track distance from the trip start.")
-    m.add_argument("trace", metavar="TRACE", help="GPX or CSV (columns t_s|time, lat, lon[, speed, hdop, bus_id])")
+    m.add_argument("trace", metavar="TRACE", help="GPX or GPS CSV in the edge's recorded-file format (docs/edge.md: columns time|t|t_s, "
+                   "lat, lon[, speed, hdop, …]; an optional bus_id column holds several buses)")
     m.add_argument("--network", metavar="NET", help="NET file from `busride network build` (omit for survey mode)")
     m.add_argument("--route", metavar="ROUTE", help="route-aware matching: a route id in the NET file or a route GeoJSON")
     m.add_argument("--format", choices=["csv", "geojson"], default="csv",
@@ -152,17 +153,12 @@ def _write(path: str | None, text: str) -> None:
 def _match(args) -> int:
     from dataclasses import asdict
 
-    from pipeline.matching.traces import read_trace
-
-    try:
-        tr = read_trace(args.trace)
-    except ValueError as exc:
-        raise UserError(str(exc)) from None
-    order = np.lexsort((tr.t_s, np.array(tr.bus_id)))
-    bus = [tr.bus_id[i] for i in order]
-    t, lat, lon = tr.t_s[order], tr.lat[order], tr.lon[order]
-    spd = None if tr.speed is None else tr.speed[order]
-    hd = None if tr.hdop is None else tr.hdop[order]
+    bus_ids, t, lat, lon, spd, hd = _read_trace(args.trace)
+    order = np.lexsort((t, bus_ids))
+    bus = bus_ids[order].tolist()
+    t, lat, lon = t[order], lat[order], lon[order]
+    spd = None if spd is None else spd[order]
+    hd = None if hd is None else hd[order]
     if args.network is None:
         return _survey(args, bus, t, lat, lon, spd)
     from pipeline.matching import FleetMatcher
@@ -221,6 +217,19 @@ def _match(args) -> int:
         if args.points:
             _write(args.points, to_csv(pts))
     return 0
+
+
+def _read_trace(path: str):
+    """The edge's recorded GPS formats (edge.sources.files: GPX, or CSV with time, lat, lon[, speed,
+    hdop, …] and optionally a bus_id column) → (bus ids, t, lat, lon, speed | None, hdop | None);
+    without a bus column the bus is the file's stem. Bad input raises UserError (file and line)."""
+    from edge.sources.files import read_gps
+
+    g = read_gps(path)
+    bus = g["bus_id"].to_numpy(str) if "bus_id" in g else np.full(len(g), Path(path).stem)
+    col = lambda c: g[c].to_numpy(np.float64)  # noqa: E731
+    opt = lambda c: col(c) if np.isfinite(col(c)).any() else None  # noqa: E731  (None: not in the file)
+    return bus, col("t_s"), col("lat"), col("lon"), opt("speed"), opt("hdop")
 
 
 def _survey(args, bus, t, lat, lon, spd) -> int:
