@@ -160,3 +160,22 @@ def test_gps_csv_with_bus_column_times_increase_per_bus(tmp_path):
     p.write_text("t,x,y\n0,1,2\n")
     with pytest.raises(UserError, match=r"fleet\.csv: no lat or lon column \(looked for lat: lat, latitude"):
         read_gps(p)
+
+
+def test_file_source_resamples_with_the_science_spline_and_splits_short_gaps(tmp_path):
+    """20 Hz vibration at jittered 200 Hz keeps its RMS (cubic spline: 0.9995; the former linear
+    resampler gave 0.966), and a hole of 4 sample intervals (> MAX_GAP_FACTOR = 3) is not filled."""
+    rng = np.random.default_rng(5)
+    n = 2000
+    t = 100.0 + np.arange(n) / 200.0 + rng.uniform(-1.5e-3, 1.5e-3, n)
+    t[1000:] += 3 / 200.0  # samples 1000.. shifted: a 4-interval hole (~20 ms) before sample 1000
+    p = tmp_path / "vib.csv"
+    p.write_text("t,az\n" + "".join(f"{ti:.6f},{np.sin(2 * np.pi * 20.0 * ti):.7f}\n" for ti in t))
+    rec = read_accel_csv(p)
+    assert rec.rate_hz == 200.0 and len(rec.runs) == 2 and rec.skipped_samples == 0
+    assert rec.runs[0][0] + rec.runs[0][1].size / 200.0 <= t[999] + 1 / 200.0 and rec.runs[1][0] == pytest.approx(t[1000])
+    for t0, y in rec.runs:
+        grid = t0 + np.arange(y.size) / 200.0
+        core = slice(10, -10)
+        ratio = np.sqrt(np.mean(y[core].astype(float) ** 2) / np.mean(np.sin(2 * np.pi * 20.0 * grid[core]) ** 2))
+        assert ratio == pytest.approx(1.0, abs=0.002), ratio

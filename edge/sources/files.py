@@ -6,9 +6,13 @@ With several axes, ``vertical_axis`` picks the column: an exact column name (``a
 an axis letter matched as ``z``, ``az``, ``a_z``, ``acc_z``, ``accel_z``, ``*_z``.
 
 Irregular sampling is resampled explicitly onto a uniform grid at ``rate_hz`` (default: the
-median sampling rate, rounded) by linear interpolation — our own small resampler (`_resample`),
-kept here so the edge does not depend on the science core. Gaps longer than ``max_gap_s`` are
-never bridged: the recording is split into runs and each run is resampled on its own.
+median sampling rate, rounded) with the science core's resampler
+(`pipeline.science.wk.resample_uniform`: not-a-knot cubic spline, which keeps the RMS of vibration
+that linear interpolation loses, docs/ride-metrics.md §4). Gaps are never bridged: the recording is
+split into runs wherever two samples are more than ``MAX_GAP_FACTOR`` (3) median sample intervals
+apart — or more than ``max_gap_s``, whichever is shorter — and each run is resampled on its own
+(the science rule: filling a hole invents vibration). Runs too short to resample (< 4 samples)
+are skipped and counted in ``AccelRecording.skipped_samples``.
 
 Gravity (``gravity``):
 * ``auto`` (default): gravity is *detected* when |mean| of the vertical column > 4.9 m/s² (g/2) and
@@ -39,6 +43,7 @@ import pandas as pd
 
 from busride.errors import UserError
 from edge.sources.base import AccelChunk, GpsFix, Record
+from pipeline.science.wk import MAX_GAP_FACTOR, resample_uniform
 
 G0 = 9.80665
 GRAVITY_MODES = ("auto", "remove", "keep")
@@ -154,13 +159,7 @@ class AccelRecording:
     gravity_included: bool
     source_rate_hz: float
     column: str
-
-
-def _resample(t: np.ndarray, x: np.ndarray, rate: float) -> tuple[float, np.ndarray]:
-    """Linear interpolation of (t, x) onto t0 + k/rate, k = 0.. while inside [t0, t_end]."""
-    n = int(math.floor((t[-1] - t[0]) * rate + 1e-9)) + 1
-    grid = t[0] + np.arange(n) / rate
-    return float(t[0]), np.interp(grid, t, x)
+    skipped_samples: int = 0  # samples in runs too short to resample (< 4 between gaps)
 
 
 def _moving_mean(x: np.ndarray, n: int) -> np.ndarray:
@@ -196,19 +195,22 @@ def read_accel_csv(path: str | Path, *, vertical_axis: str | None = None, time_c
     rate = float(rate_hz) if rate_hz else float(round(src_rate))
     if not (rate > 0 and math.isfinite(rate)):
         raise UserError(f"{path}: resampling rate {rate} Hz is not positive")
-    breaks = np.flatnonzero(dt > max(max_gap_s, 2.5 / src_rate)) + 1
+    max_gap = min(max_gap_s, MAX_GAP_FACTOR / src_rate)
+    breaks = np.flatnonzero(dt > max_gap) + 1
     included = abs(float(np.mean(x))) > G0 / 2
-    runs = []
+    runs, skipped = [], 0
     for seg_t, seg_x in zip(np.split(t, breaks), np.split(x, breaks)):
-        if seg_t.size < 2:
+        if seg_t.size < 4:
+            skipped += seg_t.size
             continue
-        t0, y = _resample(seg_t, seg_x, rate)
+        grid, y = resample_uniform(seg_t, seg_x, rate, max_gap_s=max_gap)
+        t0 = float(grid[0])
         if gravity == "remove" or (gravity == "auto" and included):
             y = y - _moving_mean(y, int(round(gravity_window_s * rate)))
         runs.append((t0, y.astype(np.float32)))
     if not runs:
-        raise UserError(f"{path}: no stretch of at least 2 samples without a gap > {max_gap_s} s")
-    return AccelRecording(runs, rate, gravity == "keep" and included, src_rate, vcol)
+        raise UserError(f"{path}: no stretch of at least 4 samples without a gap > {max_gap:.3g} s")
+    return AccelRecording(runs, rate, gravity == "keep" and included, src_rate, vcol, skipped)
 
 
 def read_gps_csv(path: str | Path, *, time_column: str | None = None) -> pd.DataFrame:
