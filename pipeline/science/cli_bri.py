@@ -25,6 +25,7 @@ import numpy as np
 
 from busride.errors import UserError
 from busride.output import FORMATS, to_csv, to_json, to_text_table
+from pipeline.science.profile_io import read_text_file
 
 # scipy.signal costs ~1 s to import: the science modules are imported when the command runs, not
 # when `busride --help` builds the parser.
@@ -78,16 +79,7 @@ def _split(line: str) -> list[str]:
 def read_accel(path: str, column: str | None = None, time_column: str = TIME_COLUMN) -> tuple[np.ndarray | None, np.ndarray, list[int]]:
     """(t_s or None, az, file line number of each sample). Raises UserError naming file and line."""
     p = Path(path)
-    try:
-        text = p.read_text()
-    except FileNotFoundError:
-        raise UserError(f"{path}: no such file") from None
-    except IsADirectoryError:
-        raise UserError(f"{path}: is a directory, not an acceleration file") from None
-    except UnicodeDecodeError:
-        raise UserError(f"{path}: not a text file") from None
-    except OSError as exc:
-        raise UserError(f"{path}: cannot read ({exc.strerror})") from None
+    text = read_text_file(p, "an acceleration file", UserError, encoding="utf-8")
 
     all_lines = text.splitlines()
     keep = [i for i, line in enumerate(all_lines) if line.strip() and not line.lstrip().startswith("#")]

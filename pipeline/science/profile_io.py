@@ -44,18 +44,26 @@ class Profile:
         return float(self.distance_m[-1] - self.distance_m[0])
 
 
+def read_text_file(path: str | Path, kind: str, error: type[Exception] = ValueError,
+                   encoding: str = "utf-8-sig") -> str:
+    """The whole text of a user's input file, or ``error("<path>: what went wrong")`` in one line
+    (missing, a directory, binary, unreadable). ``kind`` names the expected file ("a profile
+    file"). The science commands' one way of opening input (profiles, acceleration files)."""
+    try:
+        return Path(path).read_text(encoding=encoding)
+    except FileNotFoundError:
+        raise error(f"{path}: no such file") from None
+    except IsADirectoryError:
+        raise error(f"{path}: is a directory, not {kind}") from None
+    except UnicodeDecodeError:
+        raise error(f"{path}: not a text file") from None
+    except OSError as exc:
+        raise error(f"{path}: cannot read ({exc.strerror})") from None
+
+
 def read_profile(path: str | Path) -> Profile:
     path = Path(path)
-    try:
-        text = path.read_text(encoding="utf-8-sig")
-    except FileNotFoundError:
-        raise ProfileError(f"{path}: no such file") from None
-    except IsADirectoryError:
-        raise ProfileError(f"{path}: is a directory, not a profile file") from None
-    except UnicodeDecodeError:
-        raise ProfileError(f"{path}: not a text file") from None
-    except OSError as exc:
-        raise ProfileError(f"{path}: cannot read ({exc.strerror})") from None
+    text = read_text_file(path, "a profile file", ProfileError)
     dist: list[float] = []
     elev: list[float] = []
     lines: list[int] = []
