@@ -3,12 +3,10 @@
 from __future__ import annotations
 
 import argparse
-import datetime as _dt
 import logging
 import signal
 import sys
 import tempfile
-import time
 from pathlib import Path
 
 from busride.errors import UserError
@@ -58,17 +56,9 @@ def register(subparsers) -> None:
 
 
 def _epoch_ns(text: str | None) -> int | None:
-    if text is None:
-        return None
-    if text == "now":
-        return time.time_ns()
-    try:
-        t = _dt.datetime.fromisoformat(text.replace("Z", "+00:00"))
-    except ValueError:
-        raise UserError(f"--start {text!r}: expected an ISO 8601 time like 2026-01-05T08:00:00Z or 'now'") from None
-    if t.tzinfo is None:
-        t = t.replace(tzinfo=_dt.timezone.utc)
-    return int(t.timestamp() * 1e9)
+    from busride.timeparse import parse_utc_ns
+
+    return None if text is None else parse_utc_ns(text, "--start", allow_now=True)
 
 
 def _grid_size(text: str) -> tuple[int, int]:
