@@ -26,7 +26,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from pipeline.passes._science import WkFilter  # noqa: E402
 from pipeline.passes.aggregate import SegmentAggregate, finalize  # noqa: E402
-from pipeline.passes.crossing import Crossing  # noqa: E402
+from pipeline.matching.crossings import Crossing  # noqa: E402
 from pipeline.passes.exports import passes_csv, passes_rows  # noqa: E402
 from pipeline.passes.windowing import Windowing  # noqa: E402
 from storage.segments import AggregateRecord, PassRecord, SegmentRecord, SegmentStore  # noqa: E402
@@ -113,7 +113,7 @@ def bench_store_size(n: int = 100_000) -> None:
 def bench_latency(repeats: int = 20) -> None:
     import zenoh
 
-    from pipeline.passes.alongtrack import AlongTrackMatcher
+    from pipeline.matching.survey import SurveyMatcher
     from pipeline.passes.mapping import serve_map_queryable
     from pipeline.passes.stage import PipelineStage
     from tests.conftest import free_tcp_port
@@ -129,7 +129,7 @@ def bench_latency(repeats: int = 20) -> None:
 
     with tempfile.TemporaryDirectory() as d:
         st = SegmentStore(Path(d) / "s.db")
-        stage = PipelineStage(None, None, st, matcher_factory=lambda _n: AlongTrackMatcher())
+        stage = PipelineStage(None, None, st, matcher_factory=lambda _n: SurveyMatcher())
         server, client = session(listen=ep), None
         q = serve_map_queryable(server, st)
         try:

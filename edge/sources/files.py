@@ -6,9 +6,13 @@ With several axes, ``vertical_axis`` picks the column: an exact column name (``a
 an axis letter matched as ``z``, ``az``, ``a_z``, ``acc_z``, ``accel_z``, ``*_z``.
 
 Irregular sampling is resampled explicitly onto a uniform grid at ``rate_hz`` (default: the
-median sampling rate, rounded) by linear interpolation — our own small resampler (`_resample`),
-kept here so the edge does not depend on the science core. Gaps longer than ``max_gap_s`` are
-never bridged: the recording is split into runs and each run is resampled on its own.
+median sampling rate, rounded) with the science core's resampler
+(`pipeline.science.wk.resample_uniform`: not-a-knot cubic spline, which keeps the RMS of vibration
+that linear interpolation loses, docs/ride-metrics.md §4). Gaps are never bridged: the recording is
+split into runs wherever two samples are more than ``MAX_GAP_FACTOR`` (3) median sample intervals
+apart — or more than ``max_gap_s``, whichever is shorter — and each run is resampled on its own
+(the science rule: filling a hole invents vibration). Runs too short to resample (< 4 samples)
+are skipped and counted in ``AccelRecording.skipped_samples``.
 
 Gravity (``gravity``):
 * ``auto`` (default): gravity is *detected* when |mean| of the vertical column > 4.9 m/s² (g/2) and
@@ -39,6 +43,7 @@ import pandas as pd
 
 from busride.errors import UserError
 from edge.sources.base import AccelChunk, GpsFix, Record
+from pipeline.science.wk import MAX_GAP_FACTOR, resample_uniform
 
 G0 = 9.80665
 GRAVITY_MODES = ("auto", "remove", "keep")
@@ -51,6 +56,7 @@ _GPS_ALIASES = {
     "course": ("course", "course_deg", "bearing", "bearing_deg", "heading", "heading_deg", "cog"),
     "alt": ("alt", "altitude", "altitude_m", "ele", "elevation", "alt_m"),
 }
+_BUS_NAMES = ("bus_id", "bus")
 
 
 def _read_csv(path: Path, what: str) -> pd.DataFrame:
@@ -87,8 +93,9 @@ def _time_column(df: pd.DataFrame, path: Path, given: str | None) -> str:
     return c
 
 
-def parse_times(values: pd.Series, path: Path, column: str) -> np.ndarray:
-    """Times as float seconds: numbers as they are, ISO 8601 as seconds since 1970 (UTC)."""
+def parse_times(values: pd.Series, path: Path, column: str, groups: np.ndarray | None = None) -> np.ndarray:
+    """Times as float seconds: numbers as they are, ISO 8601 as seconds since 1970 (UTC). They must
+    increase row by row — within each group when ``groups`` (e.g. a bus id per row) is given."""
     num = pd.to_numeric(values, errors="coerce")
     if pd.notna(num.iloc[0]):  # the first row decides: numbers (seconds) or ISO 8601
         if num.isna().any():
@@ -104,10 +111,13 @@ def parse_times(values: pd.Series, path: Path, column: str) -> np.ndarray:
     if not np.all(np.isfinite(t)):
         bad = int(np.flatnonzero(~np.isfinite(t))[0])
         raise UserError(f"{path} line {bad + 2}: {column} is not a finite number")
-    d = np.diff(t)
-    if np.any(d <= 0):
-        bad = int(np.flatnonzero(d <= 0)[0]) + 1
-        raise UserError(f"{path} line {bad + 2}: time {values.iloc[bad]} does not increase (previous {values.iloc[bad - 1]})")
+    order = np.arange(t.size) if groups is None else np.argsort(groups, kind="stable")
+    d = np.diff(t[order])
+    same = np.ones(d.size, bool) if groups is None else groups[order][1:] == groups[order][:-1]
+    if np.any((d <= 0) & same):
+        k = int(np.flatnonzero((d <= 0) & same)[0])
+        bad, prev = int(order[k + 1]), int(order[k])
+        raise UserError(f"{path} line {bad + 2}: time {values.iloc[bad]} does not increase (previous {values.iloc[prev]})")
     return t
 
 
@@ -149,13 +159,7 @@ class AccelRecording:
     gravity_included: bool
     source_rate_hz: float
     column: str
-
-
-def _resample(t: np.ndarray, x: np.ndarray, rate: float) -> tuple[float, np.ndarray]:
-    """Linear interpolation of (t, x) onto t0 + k/rate, k = 0.. while inside [t0, t_end]."""
-    n = int(math.floor((t[-1] - t[0]) * rate + 1e-9)) + 1
-    grid = t[0] + np.arange(n) / rate
-    return float(t[0]), np.interp(grid, t, x)
+    skipped_samples: int = 0  # samples in runs too short to resample (< 4 between gaps)
 
 
 def _moving_mean(x: np.ndarray, n: int) -> np.ndarray:
@@ -191,32 +195,41 @@ def read_accel_csv(path: str | Path, *, vertical_axis: str | None = None, time_c
     rate = float(rate_hz) if rate_hz else float(round(src_rate))
     if not (rate > 0 and math.isfinite(rate)):
         raise UserError(f"{path}: resampling rate {rate} Hz is not positive")
-    breaks = np.flatnonzero(dt > max(max_gap_s, 2.5 / src_rate)) + 1
+    max_gap = min(max_gap_s, MAX_GAP_FACTOR / src_rate)
+    breaks = np.flatnonzero(dt > max_gap) + 1
     included = abs(float(np.mean(x))) > G0 / 2
-    runs = []
+    runs, skipped = [], 0
     for seg_t, seg_x in zip(np.split(t, breaks), np.split(x, breaks)):
-        if seg_t.size < 2:
+        if seg_t.size < 4:
+            skipped += seg_t.size
             continue
-        t0, y = _resample(seg_t, seg_x, rate)
+        grid, y = resample_uniform(seg_t, seg_x, rate, max_gap_s=max_gap)
+        t0 = float(grid[0])
         if gravity == "remove" or (gravity == "auto" and included):
             y = y - _moving_mean(y, int(round(gravity_window_s * rate)))
         runs.append((t0, y.astype(np.float32)))
     if not runs:
-        raise UserError(f"{path}: no stretch of at least 2 samples without a gap > {max_gap_s} s")
-    return AccelRecording(runs, rate, gravity == "keep" and included, src_rate, vcol)
+        raise UserError(f"{path}: no stretch of at least 4 samples without a gap > {max_gap:.3g} s")
+    return AccelRecording(runs, rate, gravity == "keep" and included, src_rate, vcol, skipped)
 
 
 def read_gps_csv(path: str | Path, *, time_column: str | None = None) -> pd.DataFrame:
-    """GPS CSV -> DataFrame[t_s, lat, lon, speed, hdop, course, alt] (NaN where not given)."""
+    """GPS CSV -> DataFrame[t_s, lat, lon, speed, hdop, course, alt] (NaN where not given), plus
+    ``bus_id`` (str) when the file has a ``bus_id``/``bus`` column: a trace file of several buses
+    (``busride match``), whose times must increase per bus."""
     path = Path(path)
     df = _read_csv(path, "GPS")
+    missing = [n for n in ("lat", "lon") if _find(df, _GPS_ALIASES[n]) is None]
+    if missing:
+        looked = "; ".join(f"{n}: {', '.join(_GPS_ALIASES[n])}" for n in missing)
+        raise UserError(f"{path}: no {' or '.join(missing)} column (looked for {looked}; columns: {', '.join(df.columns)})")
     tcol = _time_column(df, path, time_column)
-    out = pd.DataFrame({"t_s": parse_times(df[tcol], path, tcol)})
+    bcol = _find(df, _BUS_NAMES)
+    bus = None if bcol is None else df[bcol].fillna("").astype(str).str.strip().to_numpy()
+    out = pd.DataFrame({"t_s": parse_times(df[tcol], path, tcol, groups=bus)})
     for name, aliases in _GPS_ALIASES.items():
         c = _find(df, aliases)
         if c is None:
-            if name in ("lat", "lon"):
-                raise UserError(f"{path}: no {name} column (looked for {', '.join(aliases)})")
             out[name] = np.nan
             continue
         if name in ("lat", "lon"):
@@ -224,6 +237,8 @@ def read_gps_csv(path: str | Path, *, time_column: str | None = None) -> pd.Data
         else:
             out[name] = pd.to_numeric(df[c], errors="coerce").to_numpy(np.float64)  # blank = not reported
     _check_latlon(out, path, lambda i: i + 2)
+    if bus is not None:
+        out["bus_id"] = bus
     return out
 
 
