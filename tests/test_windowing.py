@@ -167,3 +167,22 @@ def test_many_bus_batch_path_equals_per_bus_path():
     assert [(key(p), p.bri_m_s2, p.vdv, p.flags) for p in sorted(got, key=key)] == \
            [(key(p), p.bri_m_s2, p.vdv, p.flags) for p in sorted(ref_p, key=key)]
     assert w.stats["resets"] == 6  # five starts + bus 2's gap
+
+
+def test_gps_lagging_far_behind_acceleration_loses_no_samples():
+    """Acceleration of a whole 15 min run arrives before any GPS (a replay as fast as possible, a
+    congested link) and the crossings come with the GPS: their samples are still there — the same
+    passes as with no trimming at all."""
+    run = make_run(duration_s=900, fs=100, seed=4)
+    crossings = _crossings("b", run.t_accel[0], 80)
+
+    def go(retain_s: float):
+        w = Windowing(retain_s=retain_s)
+        feed_blocks(w, "b", run)
+        w.add_gps("b", run.t_gps, run.speed, 1.0)
+        return w.add_crossings(crossings) + w.flush()
+
+    lagging, untrimmed = go(300.0), go(1e9)
+    assert len(lagging) == 80
+    assert all(p.coverage == pytest.approx(1.0) for p in lagging)
+    assert [p.bri_m_s2 for p in lagging] == [p.bri_m_s2 for p in untrimmed]

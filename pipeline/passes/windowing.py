@@ -15,7 +15,8 @@ State machine of one bus (event time throughout; arrival order does not matter):
            chunk list: per block, running totals Σ a_w²·dt, Σ a_w⁴·dt, valid seconds, settling
                  │ seconds (prefix sums continuing across blocks). Any span [ta, tb] is
                  │ P(tb) − P(ta): O(log chunks) lookup, O(1) arithmetic. Trimmed behind
-                 │ min(oldest pending crossing, processed_until − retain_s).
+                 │ min(oldest pending crossing, min(processed_until, newest GPS fix) − retain_s):
+                 │ the crossings come from GPS, so data is kept while GPS lags (≤ 1 h).
                  ▼
            crossings (from the matcher) wait until processed_until ≥ t_exit, then become a Pass.
 
@@ -38,6 +39,8 @@ from scipy import signal
 
 from pipeline.passes._science import MIN_FS_HZ, PAPER_TABLE8, SETTLE_S, dc_len, lta_class, ride_quality_class, sos_and_zi
 from pipeline.passes.pass_ import FlagRules, Pass, order_flags
+
+MAX_GPS_WAIT_S = 3600.0  # acceleration kept at most this long waiting for a lagging GPS stream
 
 log = logging.getLogger(__name__)
 G = 9.80665
@@ -103,6 +106,7 @@ class _BusState:
     gps_lat: list[np.ndarray] = field(default_factory=list)
     gps_lon: list[np.ndarray] = field(default_factory=list)
     crossings: list[Any] = field(default_factory=list)
+    gps_until_s: float = -math.inf  # newest GPS fix seen: crossings can only come for times before it
 
     def cum(self, t: float) -> np.ndarray:
         """Running totals (Σa²dt, Σa⁴dt, valid s, settling s) at event time t."""
@@ -188,6 +192,8 @@ class Windowing:
             # already a float array of the right shape (the batched stage): copy, no broadcast machinery
             return a.copy() if a.shape == t.shape else np.broadcast_to(a, t.shape).astype(float)
         st = self._bus(bus)
+        if t.size:
+            st.gps_until_s = max(st.gps_until_s, float(np.nanmax(t)))
         st.gps_t.append(t)
         st.gps_v.append(as_arr(speed_mps))
         st.gps_h.append(as_arr(hdop))
@@ -368,7 +374,11 @@ class Windowing:
     def _trim(self, st: _BusState) -> None:
         if st.processed_until_s is None:
             return
-        horizon = st.processed_until_s - self.retain_s
+        # Keep retain_s behind the slower of the two streams: when GPS lags the acceleration (a
+        # replay as fast as possible, a congested link), the crossings for data already processed
+        # are still to come, and trimming by acceleration time alone would lose their samples.
+        # Bounded: never more than MAX_GPS_WAIT_S behind the acceleration (a bus whose GPS is dead).
+        horizon = min(st.processed_until_s, max(st.gps_until_s, st.processed_until_s - MAX_GPS_WAIT_S)) - self.retain_s
         if st.crossings:
             horizon = min(horizon, min(c.t_enter_s for c in st.crossings))
         k = bisect.bisect_right(st.chunk_end, horizon)
