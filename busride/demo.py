@@ -100,6 +100,7 @@ def run_demo(opts: DemoOptions, say: Callable[[str], None] = print) -> DemoResul
     from tqdm import tqdm
 
     from busride import accuracy, wire
+    from busride.handoff import BatchedHandoff
     from edge.publisher import FleetPublisher
     from edge.router import Router
     from edge.session import client_config
@@ -141,8 +142,9 @@ def run_demo(opts: DemoOptions, say: Callable[[str], None] = print) -> DemoResul
     with Router([endpoint]):
         with zenoh.open(client_config([endpoint])) as session:
             archive = ArchiveWriter(out / "archive")
-            ingest = IngestService(session, wire.fleet_expr(FLEET), archive, on_message=stage.on_message,
-                                   on_gap=lambda gap: stage.on_gap(gap.bus), state_dir=str(out / "state"))
+            handoff = BatchedHandoff(stage)
+            ingest = IngestService(session, wire.fleet_expr(FLEET), archive, on_message=handoff.on_message,
+                                   on_gap=handoff.on_gap, state_dir=str(out / "state"))
             ingest.start()
             publisher = FleetPublisher([endpoint], FLEET, out / "spool", fsync=False)
             try:
@@ -168,6 +170,7 @@ def run_demo(opts: DemoOptions, say: Callable[[str], None] = print) -> DemoResul
             finally:
                 publisher.close()
                 ingest.stop()
+                handoff.close()
     stage.flush()
     sim.write_truth(out / "truth")
 
@@ -194,6 +197,7 @@ def run_demo(opts: DemoOptions, say: Callable[[str], None] = print) -> DemoResul
     counts = {"records": n_records, "passes": store.pass_count(), "usable_passes": len(usable),
               "segments_mapped": sum(1 for a in mapped.values() if a.get("measured")),
               "ingest": {k: v for k, v in ing.items() if isinstance(v, (int, float))},
+              "pipeline_errors": handoff.errors,
               "wall_s": round(time.monotonic() - t_start, 1)}
     files = {"archive": str(out / "archive"), "store": str(out / "segments.sqlite"), "map_html": str(html_path),
              "map_geojson": str(geojson_path), "priorities_csv": str(out / "priorities.csv"),
@@ -204,6 +208,9 @@ def run_demo(opts: DemoOptions, say: Callable[[str], None] = print) -> DemoResul
     (out / "summary.json").write_text(json.dumps({"options": {k: str(v) for k, v in asdict(opts).items()},
                                                   "counts": counts, "files": files, "accuracy": result.accuracy},
                                                  indent=2, allow_nan=True))
+    if handoff.errors:
+        say(f"WARNING: the pipeline failed on {handoff.errors} batch(es) of input (see the log above); the archive has "
+            f"everything: re-process with `busride replay {out / 'archive'} --pipeline …`")
     say("")
     say(report_text)
     say(f"done in {counts['wall_s']:.0f} s: {counts['passes']} passes ({counts['usable_passes']} usable), "

@@ -345,6 +345,21 @@ class _ShardIngest:
         return ShardIngest(session, key_exprs[0], archive, **kw)
 
 
+class _Watched:
+    """The stage as the hand-off sees it, noting the newest event time for the status (lag)."""
+
+    def __init__(self, runner: "Runner") -> None:
+        self.runner = runner
+
+    def on_messages(self, batch: list) -> None:
+        newest = max((int(getattr(m, "t_ns", 0) or 0) for m in batch), default=0)
+        self.runner.last_message_t_ns = max(self.runner.last_message_t_ns, newest)
+        self.runner.stage.on_messages(batch)
+
+    def on_gap(self, bus: str) -> None:
+        self.runner.stage.on_gap(bus)
+
+
 class Runner:
     """Everything ``busride run`` starts for one config; ``start()``, then ``stop()`` (idempotent)."""
 
@@ -353,6 +368,7 @@ class Runner:
         self.session: Any = None
         self.ingest: Any = None
         self.stage: Any = None
+        self.handoff: Any = None       # ingest → pipeline, batched (busride.handoff)
         self.publisher: PassPublisher | None = None
         self.aggregator: Aggregator | None = None
         self.map_store: Any = None     # the store the map is made from (pipeline's or aggregator's)
@@ -455,7 +471,10 @@ class Runner:
         if self.stage is not None:
             if cfg.pipeline.replay_on_start:
                 self._replay_archive(adir)
-            on_message, on_gap = self._on_message, self._on_gap
+            from busride.handoff import BatchedHandoff
+
+            self.handoff = BatchedHandoff(_Watched(self))
+            on_message, on_gap = self.handoff.on_message, self.handoff.on_gap
         shard = self.shard()
         limits = Limits(max_past_s=cfg.ingest.max_past_s, max_future_s=cfg.ingest.max_future_s)
         self.ingest = _ShardIngest.make(
@@ -538,6 +557,8 @@ class Runner:
             self._stopped = True
         if self.ingest is not None:
             self.ingest.stop()
+        if self.handoff is not None:
+            self.handoff.close()
         if self.stage is not None:
             self.stage.flush()
         if self.publisher is not None and not self.publisher.wait_confirmed(self.cfg.pipeline.final_confirm_s):

@@ -1,0 +1,78 @@
+"""The ingest → pipeline hand-off, batched.
+
+Ingest delivers validated messages one at a time (in order per stream). Handing them on one by
+one costs a Python call chain per 0.2 s block per bus; collecting them for up to ``period_s`` and
+calling `PipelineStage.on_messages(batch)` filters all buses' blocks in one W_k call and pushes all
+GPS fixes to the matcher at once — about 2.4× the throughput per core (docs/performance.md) and,
+because the stage works in event time, the same passes (tests/test_demo.py compares a batched live
+run with a message-by-message replay of its archive).
+
+A gap flushes what is buffered first, so the pipeline sees data and gaps in arrival order.
+"""
+
+from __future__ import annotations
+
+import logging
+import threading
+import time
+from typing import Any
+
+log = logging.getLogger(__name__)
+
+
+class BatchedHandoff:
+    def __init__(self, stage: Any, period_s: float = 0.1, max_n: int = 5000) -> None:
+        self.stage = stage
+        self.period_s = float(period_s)
+        self.max_n = int(max_n)
+        self.errors = 0
+        self._buf: list[Any] = []
+        self._oldest = 0.0
+        self._lock = threading.Lock()
+        self._stop = threading.Event()
+        self._timer = threading.Thread(target=self._tick, name="pipeline-handoff", daemon=True)
+        self._timer.start()
+
+    def on_message(self, msg: Any) -> None:
+        with self._lock:
+            if not self._buf:
+                self._oldest = time.monotonic()
+            self._buf.append(msg)
+            if len(self._buf) >= self.max_n:
+                self._flush_locked()
+
+    def on_gap(self, gap: Any) -> None:
+        with self._lock:
+            self._flush_locked()
+            if getattr(gap, "stream", "accel") in ("accel", "gps"):
+                self._guard(self.stage.on_gap, gap.bus)
+
+    def flush(self) -> None:
+        with self._lock:
+            self._flush_locked()
+
+    def close(self) -> None:
+        """Stop the timer and hand on what is left (call before `PipelineStage.flush`)."""
+        self._stop.set()
+        self._timer.join(timeout=5)
+        self.flush()
+
+    def _tick(self) -> None:
+        while not self._stop.wait(self.period_s / 2):
+            with self._lock:
+                if self._buf and time.monotonic() - self._oldest >= self.period_s:
+                    self._flush_locked()
+
+    def _flush_locked(self) -> None:
+        if self._buf:
+            batch, self._buf = self._buf, []
+            self._guard(self.stage.on_messages, batch)
+
+    def _guard(self, fn, arg) -> None:
+        # A pipeline bug must not kill ingest's worker or the timer: say what failed, keep going
+        # (the archive still holds the data; `busride replay --pipeline` re-processes it).
+        try:
+            fn(arg)
+        except Exception:
+            self.errors += 1
+            log.exception("pipeline failed on a batch of input (kept in the archive; re-process with `busride replay --pipeline`)")
