@@ -7,6 +7,7 @@ import logging
 import signal
 import sys
 import tempfile
+import time
 from pathlib import Path
 
 from busride.errors import UserError
@@ -48,8 +49,11 @@ def register(subparsers) -> None:
     p.add_argument("--block", type=float, default=0.2, help="seconds of acceleration per wire block")
     p.add_argument("--noise", type=float, default=0.02, help="accelerometer white noise sigma, m/s^2")
     p.add_argument("--gravity", action="store_true", help="include gravity (+9.80665 m/s^2) in the samples")
-    p.add_argument("--start", default=None, metavar="ISO|now",
-                   help="UTC time of the run's start (default 2026-01-05T08:00:00Z, fixed for reproducibility)")
+    p.add_argument("--start", default=None, metavar="ISO|now|recent",
+                   help="UTC time of the run's start (default 2026-01-05T08:00:00Z, fixed for reproducibility). "
+                   "A live ingest only accepts bus times near its own clock (30 days back, 5 min ahead by "
+                   "default): 'recent' starts the run --duration seconds before now, so a run faster than "
+                   "real time ends at about now; 'now' starts it now")
     p.add_argument("--wait-confirmed", type=float, default=10.0, metavar="S",
                    help="at the end, wait up to S seconds for the fleet side to confirm everything")
     p.set_defaults(func=run)
@@ -59,6 +63,12 @@ def _epoch_ns(text: str | None) -> int | None:
     from busride.timeparse import parse_utc_ns
 
     return None if text is None else parse_utc_ns(text, "--start", allow_now=True)
+
+
+def _start_ns(text: str | None, duration_s: float) -> int | None:
+    if text is not None and text.strip().lower() == "recent":
+        return (time.time_ns() - int(duration_s * 1e9)) // 10**9 * 10**9
+    return _epoch_ns(text)
 
 
 def _grid_size(text: str) -> tuple[int, int]:
@@ -113,7 +123,7 @@ def run(args) -> int:
             raise UserError(f"--routes {r}: no such file")
     if args.network is None and args.osm is None:
         _grid_size(args.grid)
-    epoch = _epoch_ns(args.start)
+    epoch = _start_ns(args.start, args.duration)
     from busride import wire
 
     try:
