@@ -166,3 +166,15 @@ def test_bad_configuration_one_clear_line(cli, tmp_path):
         lines = [ln for ln in r.stderr.strip().splitlines() if ln]
         assert r.returncode == 2, (args, r.stderr)
         assert len(lines) == 1 and lines[0].startswith("busride fleet: error:") and what in lines[0], (args, r.stderr)
+
+
+def test_start_recent_ends_the_run_about_now():
+    import time
+
+    from edge.sim.cli import _start_ns
+
+    t = _start_ns("recent", 600.0)
+    assert abs((time.time_ns() - 600 * 10**9) - t) < 5 * 10**9
+    assert t % 10**9 == 0
+    assert _start_ns(None, 600.0) is None
+    assert _start_ns("2026-01-05T08:00:00Z", 600.0) == 1767600000 * 10**9
