@@ -334,6 +334,8 @@ class IngestService:
             d = check(key, payload, attachment, receive_ns, self.limits, hist)
         except Rejected as rej:
             self._quarantine(key, payload, attachment, receive_ns, rej)
+            if rej.reason not in wire.REASONS and rej.reason != "internal_error":
+                self._settle_quarantined(key, attachment, receive_ns)
             return "quarantined"
         st = self.state.get(d.fleet, d.bus, d.stream)
         pend = self._pending[(d.fleet, d.bus)].setdefault(d.stream, SeqSet())
@@ -475,6 +477,28 @@ class IngestService:
         self.quarantined[rej.reason] += 1
         self.counters["quarantined"] += 1
         self._logq.warn(rej.reason, f"{key!r} ({len(payload)} bytes): {rej.reason}: {rej.detail}")
+
+    def _settle_quarantined(self, key: str, attachment: bytes | None, receive_ns: int) -> None:
+        """A message rejected for its *values* (NaN, clock window, GPS jump …) after its identity
+        checked out (key, header and payload agree on bus, stream and seq): its bytes are now kept in
+        the quarantine channel, so confirm it (else the edge re-sends it forever and it never leaves
+        the spool) and record its seq as a gap at once (the pipeline must not wait for it, and must
+        know it is missing). Structurally bad input (wire.REASONS) is never confirmed: a mangled copy
+        must not make the edge drop the good one."""
+        try:
+            fleet, bus, stream = wire.parse_key(key)
+            hdr = wire.unpack_header(attachment or b"")
+        except Exception:
+            return
+        if hdr.stream != stream or stream not in wire.DATA_STREAMS or hdr.seq < 1:
+            return
+        st = self.state.get(fleet, bus, stream)
+        self._pending[(fleet, bus)].setdefault(stream, SeqSet()).add(hdr.seq)
+        if hdr.seq in st.seen or hdr.seq in st.gaps:
+            return
+        self._record_gap(st, hdr.seq, hdr.seq, "quarantined", receive_ns, hdr.t_ns, hdr.t_ns)
+        if st.next is not None:
+            self._drain(st, receive_ns)
 
     # -- durability and acks ---------------------------------------------------------------------
 

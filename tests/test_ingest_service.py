@@ -235,3 +235,28 @@ def test_new_stream_starts_at_its_lowest_seq_after_the_start_hold(tmp_path):
     feed(svc, clock, [36])  # below where the stream started: archived, not delivered
     assert svc.counters["late"] == 1
     svc.stop()
+
+
+def test_value_rejected_message_is_confirmed_and_becomes_a_gap_at_once(tmp_path):
+    """A block with NaN samples (identity intact) is kept in quarantine: confirmed, so the edge can
+    drop it from its spool instead of re-sending it forever, and recorded as a gap at once so the
+    pipeline neither waits for it nor misses that it is missing. A mangled copy (wrong key) of a
+    good message is never confirmed."""
+    clock = Clock()
+    svc, got, gaps = make(tmp_path, clock, gap_timeout_s=60)
+    sent = []
+    svc._send_ack = lambda fleet, bus, infos, now: sent.append((bus, {k: v.durable for k, v in infos.items()}))
+    t = NOW - 3600 * 10**9 + 2 * 10**9
+    bad = np.full(750, 0.02, np.float32)
+    bad[10] = np.nan
+    feed(svc, clock, [1])
+    assert svc.handle(wire.key("f", "b1", "accel"), wire.encode_accel("b1", 2, t, 750.0, bad), wire.attachment("accel", 2, t),
+                      clock()) == "quarantined"
+    feed(svc, clock, [3])
+    assert [d.seq for d in got] == [1, 3]                      # 3 did not wait for the gap timeout
+    assert [(g.bus, g.first_seq, g.last_seq, g.reason) for g in gaps] == [("b1", 2, 2, "quarantined")]
+    k, p, a = msg("b1", 4)
+    assert svc.handle(wire.key("f", "b2", "accel"), p, a, clock()) == "quarantined"   # bus mismatch
+    svc.flush()
+    assert sent == [("b1", {"accel": ((1, 3),)})]              # 2 confirmed with 1 and 3; b2/4 not at all
+    svc.stop()
