@@ -95,6 +95,19 @@ def model_calibration(opts: DemoOptions, road_params) -> Any:
                               waviness=road_params.waviness, seed=opts.seed)
 
 
+# Flow control: the simulator generates far faster than real time, ingest archives and confirms at
+# its own pace. Keeping at most this many unconfirmed messages in flight stops the generator from
+# overrunning ingest's queue (which would drop, count and rely on re-sends: correct, but then the
+# live pipeline sees gaps that only the archive fills).
+MAX_IN_FLIGHT = 3000
+
+
+def _keep_pace(publisher, max_in_flight: int = MAX_IN_FLIGHT, timeout_s: float = 120.0) -> None:
+    deadline = time.monotonic() + timeout_s
+    while publisher.stats()["spool_entries"] > max_in_flight and time.monotonic() < deadline:
+        time.sleep(0.02)
+
+
 def run_demo(opts: DemoOptions, say: Callable[[str], None] = print) -> DemoResult:
     import zenoh
     from tqdm import tqdm
@@ -162,6 +175,7 @@ def run_demo(opts: DemoOptions, say: Callable[[str], None] = print) -> DemoResul
                             publisher.publish_batch(batch)
                             batch.clear()
                             bar.update(done_bus_s - bar.n)
+                            _keep_pace(publisher)
                     publisher.publish_batch(batch)
                     bar.update(total - bar.n)
                 say("  waiting for ingest to confirm everything durable …")
@@ -196,7 +210,7 @@ def run_demo(opts: DemoOptions, say: Callable[[str], None] = print) -> DemoResul
     ing = ingest.stats()
     counts = {"records": n_records, "passes": store.pass_count(), "usable_passes": len(usable),
               "segments_mapped": sum(1 for a in mapped.values() if a.get("measured")),
-              "ingest": {k: v for k, v in ing.items() if isinstance(v, (int, float))},
+              "ingest": dict(ing["counters"], gaps=ing["gaps"], quarantined=ing["quarantined"]),
               "pipeline_errors": handoff.errors,
               "wall_s": round(time.monotonic() - t_start, 1)}
     files = {"archive": str(out / "archive"), "store": str(out / "segments.sqlite"), "map_html": str(html_path),
@@ -208,6 +222,9 @@ def run_demo(opts: DemoOptions, say: Callable[[str], None] = print) -> DemoResul
     (out / "summary.json").write_text(json.dumps({"options": {k: str(v) for k, v in asdict(opts).items()},
                                                   "counts": counts, "files": files, "accuracy": result.accuracy},
                                                  indent=2, allow_nan=True))
+    if ing["gaps"] or ing["counters"].get("queue_full"):
+        say(f"WARNING: ingest recorded {ing['gaps']} gap(s) and dropped {ing['counters'].get('queue_full', 0)} message(s) "
+            f"on a full queue (re-sent by the buses and archived; the live pipeline saw them as gaps)")
     if handoff.errors:
         say(f"WARNING: the pipeline failed on {handoff.errors} batch(es) of input (see the log above); the archive has "
             f"everything: re-process with `busride replay {out / 'archive'} --pipeline …`")
