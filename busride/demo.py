@@ -222,9 +222,14 @@ def run_demo(opts: DemoOptions, say: Callable[[str], None] = print) -> DemoResul
     (out / "summary.json").write_text(json.dumps({"options": {k: str(v) for k, v in asdict(opts).items()},
                                                   "counts": counts, "files": files, "accuracy": result.accuracy},
                                                  indent=2, allow_nan=True))
-    if ing["gaps"] or ing["counters"].get("queue_full"):
-        say(f"WARNING: ingest recorded {ing['gaps']} gap(s) and dropped {ing['counters'].get('queue_full', 0)} message(s) "
-            f"on a full queue (re-sent by the buses and archived; the live pipeline saw them as gaps)")
+    if ing["quarantined"]:
+        why = ", ".join(f"{k}: {v}" for k, v in sorted(ing["quarantined"].items()))
+        say(f"  ingest quarantined {sum(ing['quarantined'].values())} message(s) ({why}): kept with the reason in the "
+            f"archive's quarantine channel, a gap for the pipeline (`busride archive info {out / 'archive'}`)")
+    other_gaps = ing["gaps"] - sum(ing["quarantined"].values())
+    if other_gaps > 0 or ing["counters"].get("queue_full"):
+        say(f"WARNING: ingest recorded {other_gaps} gap(s) besides quarantine and dropped "
+            f"{ing['counters'].get('queue_full', 0)} message(s) on a full queue (the buses re-send; see the log)")
     if handoff.errors:
         say(f"WARNING: the pipeline failed on {handoff.errors} batch(es) of input (see the log above); the archive has "
             f"everything: re-process with `busride replay {out / 'archive'} --pipeline …`")
