@@ -41,6 +41,8 @@ def _cmd_demo(args: argparse.Namespace) -> int:
 
     if not args.verbose:  # the demo prints its own story; component INFO lines only with -v
         logging.getLogger().setLevel(logging.WARNING)
+        # ingest's per-message quarantine warnings are summed up in the demo's own report
+        logging.getLogger("ingest.service").setLevel(logging.ERROR)
 
     if args.buses < 1:
         raise UserError(f"--buses must be ≥ 1, got {args.buses}")

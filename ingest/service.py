@@ -427,7 +427,9 @@ class IngestService:
         self.counters["gaps"] += 1
         self.counters["gap_seqs"] += b - a + 1
         self._pending[(st.fleet, st.bus)].setdefault(st.stream, SeqSet())
-        log.warning("gap %s seq %d..%d (%d missing, %s)", st.id, a, b, b - a + 1, reason)
+        # a quarantined message already had its (rate-limited) warning: its gap is a detail
+        log.log(logging.INFO if reason == "quarantined" else logging.WARNING,
+                "gap %s seq %d..%d (%d missing, %s)", st.id, a, b, b - a + 1, reason)
         if self.on_gap is not None:
             try:
                 self.on_gap(ev)
