@@ -1,4 +1,4 @@
-"""Shared test fixtures. Tests never read ../shared/: fixtures live in tests/fixtures/."""
+"""Shared test fixtures. Tests never read the workspace's shared data folder: fixtures live in tests/fixtures/."""
 
 from __future__ import annotations
 
