@@ -159,6 +159,7 @@ def run_demo(opts: DemoOptions, say: Callable[[str], None] = print) -> DemoResul
             ingest = IngestService(session, wire.fleet_expr(FLEET), archive, on_message=handoff.on_message,
                                    on_gap=handoff.on_gap, state_dir=str(out / "state"))
             ingest.start()
+            # fsync off: the simulated buses can regenerate everything from the seed; a real bus keeps it on
             publisher = FleetPublisher([endpoint], FLEET, out / "spool", fsync=False)
             try:
                 total = opts.duration_s * opts.buses
