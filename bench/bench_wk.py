@@ -14,6 +14,7 @@ from __future__ import annotations
 
 import argparse
 import time
+from typing import Callable
 
 import numpy as np
 from scipy import signal
@@ -30,39 +31,28 @@ def _raw(sos: np.ndarray, blocks: list[np.ndarray]) -> float:
     return time.process_time() - t
 
 
-def _ours(fs: float, blocks: list[np.ndarray]) -> float:
-    n_streams = blocks[0].shape[0]
-    f = WkFilter(fs, n_streams)
-    energy = np.zeros(n_streams)
+def _ours(fs: float, blocks: list[np.ndarray], energy_of: Callable[[np.ndarray], np.ndarray]) -> float:
+    """CPU seconds for W_k over every block plus the per-block BRI bookkeeping ``energy_of(y)``
+    (per-stream a_w² dt of the block), with the filter state carried across blocks."""
+    f = WkFilter(fs, blocks[0].shape[0])
+    energy = np.zeros(blocks[0].shape[0])
     t = time.process_time()
     for b in blocks:
-        y = f.process(b)
-        p = prefix_sums(y, fs, 2)          # per-stream cumulative a_w² dt within the block
-        energy = energy + p[:, -1]         # carried offset (add it to p only where a window is cut)
+        energy = energy + energy_of(f.process(b))
     return time.process_time() - t
 
 
-def _ours_chunked(fs: float, blocks: list[np.ndarray], chunk: int = 15) -> float:
-    n_streams = blocks[0].shape[0]
-    f = WkFilter(fs, n_streams)
-    energy = np.zeros(n_streams)
-    t = time.process_time()
-    for b in blocks:
-        y = f.process(b)
-        p = prefix_sums(y, fs, 2, chunk=chunk)   # prefix every 20 ms (at 750 Hz)
-        energy = energy + p[:, -1]
-    return time.process_time() - t
+def _full_prefix(fs: float) -> Callable[[np.ndarray], np.ndarray]:
+    # per-sample cumulative a_w² dt within the block; the carried offset is added only where a window is cut
+    return lambda y: prefix_sums(y, fs, 2)[:, -1]
 
 
-def _ours_sum_only(fs: float, blocks: list[np.ndarray]) -> float:
-    n_streams = blocks[0].shape[0]
-    f = WkFilter(fs, n_streams)
-    energy = np.zeros(n_streams)
-    t = time.process_time()
-    for b in blocks:
-        y = f.process(b)
-        energy += np.einsum("ij,ij->i", y, y) / fs
-    return time.process_time() - t
+def _chunked_prefix(fs: float, chunk: int) -> Callable[[np.ndarray], np.ndarray]:
+    return lambda y: prefix_sums(y, fs, 2, chunk=chunk)[:, -1]   # prefix every 20 ms (at 750 Hz)
+
+
+def _sum_only(fs: float) -> Callable[[np.ndarray], np.ndarray]:
+    return lambda y: np.einsum("ij,ij->i", y, y) / fs
 
 
 def run(fs: float, n_streams: int, seconds: float, block_s: float, repeats: int, chunk: int) -> dict:
@@ -77,9 +67,9 @@ def run(fs: float, n_streams: int, seconds: float, block_s: float, repeats: int,
     raw, ours, ours_sum, ours_chunk = [], [], [], []
     for _ in range(repeats):  # interleaved, so a burst of load on the shared machine hits all three
         raw.append(_raw(sos, blocks))
-        ours.append(_ours(fs, blocks))
-        ours_sum.append(_ours_sum_only(fs, blocks))
-        ours_chunk.append(_ours_chunked(fs, blocks, chunk))
+        ours.append(_ours(fs, blocks, _full_prefix(fs)))
+        ours_sum.append(_ours(fs, blocks, _sum_only(fs)))
+        ours_chunk.append(_ours(fs, blocks, _chunked_prefix(fs, chunk)))
     raw, ours, ours_sum, ours_chunk = min(raw), min(ours), min(ours_sum), min(ours_chunk)
     return {
         "streams": n_streams, "samples": n_samples,
