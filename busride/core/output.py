@@ -18,21 +18,23 @@ from typing import Any, Iterable, Mapping
 FORMATS = ("text", "json", "csv")
 
 
-def _clean(value: Any) -> Any:
-    """JSON has no NaN/inf: write them as null rather than emit invalid JSON."""
+def json_safe(value: Any) -> Any:
+    """``value`` as plain JSON data: NaN/inf → null (JSON has neither; better null than invalid JSON),
+    numpy scalars → Python numbers, tuples → lists. The one such rule for every JSON busride writes
+    (stdout, the store's properties, the map page and its HTTP API)."""
     if isinstance(value, float) and not math.isfinite(value):
         return None
     if isinstance(value, dict):
-        return {k: _clean(v) for k, v in value.items()}
+        return {k: json_safe(v) for k, v in value.items()}
     if isinstance(value, (list, tuple)):
-        return [_clean(v) for v in value]
+        return [json_safe(v) for v in value]
     if hasattr(value, "item") and callable(value.item):  # numpy scalar
-        return _clean(value.item())
+        return json_safe(value.item())
     return value
 
 
 def to_json(obj: Any) -> str:
-    return json.dumps(_clean(obj), indent=2, allow_nan=False)
+    return json.dumps(json_safe(obj), indent=2, allow_nan=False)
 
 
 # A spreadsheet (Excel, LibreOffice Calc, Google Sheets) evaluates a cell whose text starts with one
@@ -73,7 +75,7 @@ def to_csv(rows: Iterable[Mapping[str, Any]], columns: list[str] | None = None) 
     writer = csv.DictWriter(buf, fieldnames=columns, extrasaction="ignore", lineterminator="\n")
     writer.writeheader()
     for row in rows:
-        writer.writerow({k: _csv_cell(v) for k, v in _clean(dict(row)).items()})
+        writer.writerow({k: _csv_cell(v) for k, v in json_safe(dict(row)).items()})
     return buf.getvalue()
 
 

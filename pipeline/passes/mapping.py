@@ -24,7 +24,7 @@ from pathlib import Path
 from typing import Any
 
 from busride import wire
-from busride.core.output import to_json
+from busride.core.output import json_safe, to_json
 from busride.pipeline.passes.aggregate import DEFAULT_MIN_PASSES
 from busride.pipeline.passes.changes import page_props
 from busride.pipeline.science.ride_quality import LTA_CLASSES, LTA_THRESHOLDS
@@ -95,25 +95,13 @@ def geojson_text(store: SegmentStoreProtocol) -> str:
 _SCRIPT_ESCAPES = (("<", "\\u003c"), (">", "\\u003e"), ("&", "\\u0026"), ("\u2028", "\\u2028"), ("\u2029", "\\u2029"))
 
 
-def _json_clean(v: Any) -> Any:
-    if isinstance(v, float) and not math.isfinite(v):
-        return None
-    if isinstance(v, dict):
-        return {k: _json_clean(x) for k, x in v.items()}
-    if isinstance(v, (list, tuple)):
-        return [_json_clean(x) for x in v]
-    if hasattr(v, "item") and callable(v.item):  # numpy scalar
-        return _json_clean(v.item())
-    return v
-
-
 def compact_json(obj: Any) -> str:
     """JSON without whitespace, NaN/inf as null (the page's and the HTTP API's data). The C encoder
     first; only data that holds a NaN pays for the recursive clean."""
     try:
         return json.dumps(obj, separators=(",", ":"), allow_nan=False)
     except (ValueError, TypeError):
-        return json.dumps(_json_clean(obj), separators=(",", ":"), allow_nan=False)
+        return json.dumps(json_safe(obj), separators=(",", ":"), allow_nan=False)
 
 
 def script_json(obj: Any, compact: bool = False) -> str:

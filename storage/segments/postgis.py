@@ -34,9 +34,10 @@ import time
 from dataclasses import dataclass, fields
 from typing import Any, Callable, Iterable, TypeVar
 
+from busride.core.output import json_safe
 from busride.storage.segments.model import BUS_COLUMNS, PASS_COLUMNS, PASS_KEY, AggregateRecord, BusRecord, PassRecord, SegmentRecord
 from busride.storage.segments.pgschema import MIGRATIONS, SCHEMA_VERSION, migrate
-from busride.storage.segments.sqlite import StoreError, _json_clean
+from busride.storage.segments.sqlite import StoreError
 
 log = logging.getLogger(__name__)
 
@@ -317,7 +318,7 @@ class PostgisStore:
         now = self._clock()
         rows = []
         for a in aggregates:
-            text = json.dumps(_json_clean(a.properties), sort_keys=True, separators=(",", ":"))
+            text = json.dumps(json_safe(a.properties), sort_keys=True, separators=(",", ":"))
             rows.append((a.segment_id, text, now, _num(a.properties.get("iri_m_per_km")), bool(a.properties.get("measured"))))
         if not rows:
             return

@@ -21,6 +21,7 @@ from pathlib import Path
 from typing import Any, Callable, Iterable
 
 from busride.core.errors import UserError
+from busride.core.output import json_safe
 from busride.storage.segments.model import BUS_COLUMNS, PASS_COLUMNS, PASS_KEY, AggregateRecord, BusRecord, PassRecord, SegmentRecord
 
 SCHEMA_VERSION = 3
@@ -250,7 +251,7 @@ class SegmentStore:
         """(inside the caller's transaction)"""
         now = self._clock()
         for a in aggregates:
-            text = json.dumps(_json_clean(a.properties), sort_keys=True, separators=(",", ":"))
+            text = json.dumps(json_safe(a.properties), sort_keys=True, separators=(",", ":"))
             old = self._db.execute("SELECT properties FROM aggregates WHERE segment_id=?", (a.segment_id,)).fetchone()
             if old and old[0] == text:
                 continue  # unchanged content keeps its updated_at: changed_since stays meaningful
@@ -346,18 +347,6 @@ BUS_TABLE_DDL = """CREATE TABLE buses (
     gain_before REAL,
     updated_at REAL NOT NULL
 )"""
-
-
-def _json_clean(v: Any) -> Any:
-    if isinstance(v, float) and not math.isfinite(v):
-        return None
-    if isinstance(v, dict):
-        return {k: _json_clean(x) for k, x in v.items()}
-    if isinstance(v, (list, tuple)):
-        return [_json_clean(x) for x in v]
-    if hasattr(v, "item") and callable(v.item):
-        return _json_clean(v.item())
-    return v
 
 
 class _Transaction:
