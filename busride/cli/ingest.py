@@ -84,24 +84,30 @@ def _cmd_ingest(args: argparse.Namespace) -> int:
         from busride.ingest.roster import roster_buses
 
         roster = roster_buses(args.roster, args.fleet)
-    try:
-        archive = ArchiveWriter(args.archive, rotate_s=args.rotate_s, rotate_mb=args.rotate_mb, chunk_size=args.chunk_kib * 1024,
-                                compression=args.compression)
-    except ArchiveBusy as exc:
-        raise UserError(f"--archive {exc}") from None
-    except OSError as exc:
-        raise UserError(f"--archive {args.archive}: {exc.strerror or exc}") from None
-    for rep in archive.recovered:
-        print(f"busride ingest: {rep.line()}", file=sys.stderr)
     from busride.core.zenoh_config import DEFAULT_MAX_MESSAGE_BYTES
 
-    session = open_session(args.connect, args.listen, security_from_args(args),
-                           max_message_bytes=max(DEFAULT_MAX_MESSAGE_BYTES, args.max_message_bytes + 64 * 1024))
-    limits = Limits(max_past_s=args.max_past_s, max_future_s=args.max_future_s, max_payload_bytes=args.max_message_bytes)
-    svc = IngestService(session, key_expr, archive, state_dir=args.state, limits=limits, flush_interval_s=args.flush_s,
-                        gap_timeout_s=args.gap_timeout_s, start_hold_s=args.start_hold_s, advanced=not args.plain_subscriber, ingest_id=args.ingest_id,
-                        roster=roster)
+    # The stop handlers come first: a SIGTERM while the archive or the Zenoh session opens is a clean
+    # stop (exit 143, nothing half-written), not the default action's kill.
     with StopSignals() as stop:  # SIGTERM/SIGINT: leave the loop, then stop cleanly
+        try:
+            archive = ArchiveWriter(args.archive, rotate_s=args.rotate_s, rotate_mb=args.rotate_mb, chunk_size=args.chunk_kib * 1024,
+                                    compression=args.compression)
+        except ArchiveBusy as exc:
+            raise UserError(f"--archive {exc}") from None
+        except OSError as exc:
+            raise UserError(f"--archive {args.archive}: {exc.strerror or exc}") from None
+        for rep in archive.recovered:
+            print(f"busride ingest: {rep.line()}", file=sys.stderr)
+        try:
+            session = open_session(args.connect, args.listen, security_from_args(args),
+                                   max_message_bytes=max(DEFAULT_MAX_MESSAGE_BYTES, args.max_message_bytes + 64 * 1024))
+        except BaseException:
+            archive.close()
+            raise
+        limits = Limits(max_past_s=args.max_past_s, max_future_s=args.max_future_s, max_payload_bytes=args.max_message_bytes)
+        svc = IngestService(session, key_expr, archive, state_dir=args.state, limits=limits, flush_interval_s=args.flush_s,
+                            gap_timeout_s=args.gap_timeout_s, start_hold_s=args.start_hold_s, advanced=not args.plain_subscriber,
+                            ingest_id=args.ingest_id, roster=roster)
         svc.start()
         print(f"busride ingest: subscribed to {key_expr}, archiving to {args.archive}", file=sys.stderr, flush=True)
         last_stats = time.monotonic()
