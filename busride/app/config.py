@@ -146,6 +146,27 @@ def _build(cls: type, data: dict[str, Any], where: str) -> Any:
     return cls(**kwargs)
 
 
+def estimator_settings_problem(estimator: object, noise_m_s2: object, seat_ahead_m: object, wheelbase_m: object,
+                               names: dict[str, str] | None = None) -> str | None:
+    """What is wrong with a pipeline's estimator settings (None: nothing). One rule for `busride run`'s
+    ``[pipeline]`` and `busride replay --pipeline`'s options; ``names`` maps the setting names of the
+    message (``seat_ahead_m`` …) to the caller's spelling (``--seat-ahead-m`` …)."""
+    from busride.pipeline.science.estimators import ESTIMATORS
+
+    n = {"estimator": "estimator", "sensor_noise_m_s2": "sensor_noise_m_s2", "seat_ahead_m": "seat_ahead_m",
+         "wheelbase_m": "wheelbase_m", **(names or {})}
+    if estimator not in ESTIMATORS:
+        return f"{n['estimator']} must be one of {', '.join(map(repr, ESTIMATORS))}, got {estimator!r}"
+    sa, wb = seat_ahead_m, wheelbase_m
+    if not (isinstance(sa, (int, float)) and isinstance(wb, (int, float)) and 0 <= wb < 30 and 0 <= sa <= 0.4 * wb
+            and (sa == 0 or wb > 0)):
+        return (f"{n['seat_ahead_m']} must be from 0 to 0.4 × {n['wheelbase_m']} (m; a seat nearer mid-wheelbase cannot "
+                f"be inverted) and {n['wheelbase_m']} from 0 to 30 m, got {sa!r} and {wb!r}")
+    if not (isinstance(noise_m_s2, (int, float)) and 0 <= noise_m_s2 < 10):
+        return f"{n['sensor_noise_m_s2']} must be a number in m/s² from 0 to 10, got {noise_m_s2!r}"
+    return None
+
+
 def load_config(path: str | Path, store: str | None = None) -> RunConfig:
     """The config at ``path``; ``store`` (``busride run --store``) replaces both ``store`` settings."""
     path = Path(path)
@@ -164,16 +185,10 @@ def load_config(path: str | Path, store: str | None = None) -> RunConfig:
     _check_stores(cfg, path)
     if cfg.zenoh.mode not in ("client", "peer"):
         raise UserError(f"{path} [zenoh]: mode must be 'client' or 'peer', got {cfg.zenoh.mode!r}")
-    if cfg.pipeline.estimator not in ("reconstruction", "ratio"):   # pipeline.science.estimators.ESTIMATORS
-        raise UserError(f"{path} [pipeline]: estimator must be 'reconstruction' or 'ratio', got {cfg.pipeline.estimator!r}")
-    sa, wb = cfg.pipeline.seat_ahead_m, cfg.pipeline.wheelbase_m
-    if not (isinstance(sa, (int, float)) and isinstance(wb, (int, float)) and 0 <= wb < 30 and 0 <= sa <= 0.4 * wb
-            and (sa == 0 or wb > 0)):
-        raise UserError(f"{path} [pipeline]: seat_ahead_m must be from 0 to 0.4 × wheelbase_m (m; a seat nearer mid-"
-                        f"wheelbase cannot be inverted) and wheelbase_m from 0 to 30 m, got {sa!r} and {wb!r}")
-    if not (isinstance(cfg.pipeline.sensor_noise_m_s2, (int, float)) and 0 <= cfg.pipeline.sensor_noise_m_s2 < 10):
-        raise UserError(f"{path} [pipeline]: sensor_noise_m_s2 must be a number in m/s² from 0 to 10, "
-                        f"got {cfg.pipeline.sensor_noise_m_s2!r}")
+    problem = estimator_settings_problem(cfg.pipeline.estimator, cfg.pipeline.sensor_noise_m_s2, cfg.pipeline.seat_ahead_m,
+                                         cfg.pipeline.wheelbase_m)
+    if problem:
+        raise UserError(f"{path} [pipeline]: {problem}")
     if not (cfg.ingest.enabled or cfg.pipeline.enabled or cfg.aggregator.enabled or cfg.map.store):
         raise UserError(f"{path}: nothing to run: enable at least one of [ingest], [pipeline], [aggregator], "
                         "or give [map] store")

@@ -202,8 +202,10 @@ def run_demo(opts: DemoOptions, say: Callable[[str], None] = print, stop: Any = 
         from busride.edge.sim.halfbus import HalfBusParams
         nominal = HalfBusParams()
         seat_ahead_m, wheelbase_m = nominal.seat_ahead_m, nominal.wheelbase_m
-    stage = PipelineStage(network, {"default": calibration}, store, estimator=opts.estimator, noise_m_s2=params.noise_mps2,
-                          seat_ahead_m=seat_ahead_m, wheelbase_m=wheelbase_m)
+    # what the pipeline was told, in summary.json: `busride replay --pipeline` takes the same settings
+    pipeline_settings = {"estimator": opts.estimator, "noise_m_s2": params.noise_mps2, "seat_ahead_m": seat_ahead_m,
+                         "wheelbase_m": wheelbase_m}
+    stage = PipelineStage(network, {"default": calibration}, store, **pipeline_settings)
     n_records = 0
     with Router([endpoint], security=sec("router"), acl=acl):
         with zenoh.open(client_config([endpoint], sec("ingest"))) as session:
@@ -292,6 +294,7 @@ def run_demo(opts: DemoOptions, say: Callable[[str], None] = print, stop: Any = 
                         stopped_by=stopped_by)
     (out / "summary.json").write_text(json.dumps({"partial": bool(stopped_by), "stopped_by": stopped_by,
                                                   "options": {k: str(v) for k, v in asdict(opts).items()},
+                                                  "pipeline": pipeline_settings,
                                                   "counts": counts, "files": files, "accuracy": result.accuracy},
                                                  indent=2, allow_nan=True))
     if ing["quarantined"]:

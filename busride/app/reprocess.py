@@ -14,11 +14,14 @@ from typing import Any, Iterable, Mapping
 
 
 def reprocess(files: Iterable[Path], filters: Any, network: Any, calibration_tables: Mapping[str, Any], store_path: Path | str,
-              progress: bool = True, stop: Any = None, fleet_gains: bool = True) -> dict[str, Any]:
+              progress: bool = True, stop: Any = None, fleet_gains: bool = True,
+              estimator_settings: Mapping[str, Any] | None = None) -> dict[str, Any]:
     """``stop`` (a `StopSignals`): once set, stop reading; what was read is processed and stored
     (the store is consistent), and the counts say ``stopped_by``. ``fleet_gains``: cross-calibrate the
     buses at the end and recompute the map with their gains, as `busride demo` and the `busride run`
-    aggregator do (docs/calibration.md), so a replay's store equals the live one."""
+    aggregator do (docs/calibration.md), so a replay's store equals the live one. ``estimator_settings``:
+    the live run's ``estimator``, ``noise_m_s2``, ``seat_ahead_m``, ``wheelbase_m`` (`PipelineStage`'s
+    keywords; default: the stage's defaults)."""
     from tqdm import tqdm
 
     from busride.ingest.replay import iter_replay
@@ -27,7 +30,7 @@ def reprocess(files: Iterable[Path], filters: Any, network: Any, calibration_tab
 
     store = open_store(store_path)
     try:
-        stage = PipelineStage(network, calibration_tables, store)
+        stage = PipelineStage(network, calibration_tables, store, **dict(estimator_settings or {}))
         n = 0
         stopped_by = None
         for d in tqdm(iter_replay(list(files), filters), desc="replay → pipeline", unit="msg", file=sys.stderr,
@@ -75,11 +78,20 @@ def run_replay_pipeline(args: Any, files: list[Path], filters: Any) -> int:
             table = load_calibration(args.calibration)
         except ValueError as exc:
             raise UserError(f"--calibration {exc}") from None
+    from busride.app.config import estimator_settings_problem
+
+    problem = estimator_settings_problem(args.estimator, args.sensor_noise_m_s2, args.seat_ahead_m, args.wheelbase_m,
+                                         {"sensor_noise_m_s2": "--sensor-noise-m-s2", "seat_ahead_m": "--seat-ahead-m",
+                                          "wheelbase_m": "--wheelbase-m", "estimator": "--estimator"})
+    if problem:
+        raise UserError(problem)
+    settings = {"estimator": args.estimator, "noise_m_s2": args.sensor_noise_m_s2, "seat_ahead_m": args.seat_ahead_m,
+                "wheelbase_m": args.wheelbase_m}
     from busride.core.signals import StopSignals
 
     with StopSignals() as stop:  # SIGINT/SIGTERM: stop reading; the store and map are written for what was read
         counts = reprocess(files, filters, network, {"default": table}, store_path, progress=sys.stderr.isatty(), stop=stop,
-                           fleet_gains=not getattr(args, "no_fleet_gains", False))
+                           fleet_gains=not getattr(args, "no_fleet_gains", False), estimator_settings=settings)
         stop.ignore_further()
     if args.map_out:
         from busride.pipeline.passes.mapping import write_map

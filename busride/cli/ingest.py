@@ -8,7 +8,8 @@ import logging
 import sys
 import time
 
-from busride.cli.options import add_fleet
+from busride.app.config import PipelineSection
+from busride.cli.options import ESTIMATOR_CHOICES, add_fleet
 from busride.cli.zenoh_args import add_zenoh_security_args, security_from_args
 from busride.core.errors import UserError
 from busride.core.signals import StopRequested, StopSignals
@@ -156,6 +157,16 @@ def _register_replay(subparsers) -> None:
                       help="with --pipeline: calibration table JSON, e.g. from busride calibrate (default: the paper's Table 8; "
                            "docs/calibration.md)")
     pipe.add_argument("--map-out", metavar="DIR", help="with --pipeline: also write the map (GeoJSON + HTML) here")
+    live = PipelineSection()  # the defaults of a live run's [pipeline]
+    pipe.add_argument("--estimator", choices=ESTIMATOR_CHOICES, default=live.estimator,
+                      help="with --pipeline: IRI per pass for the map, as the live run's [pipeline] estimator (docs/estimators.md)")
+    pipe.add_argument("--sensor-noise-m-s2", type=float, default=live.sensor_noise_m_s2, metavar="SIGMA",
+                      help="with --pipeline: the seat sensor's white-noise RMS, as [pipeline] sensor_noise_m_s2")
+    pipe.add_argument("--seat-ahead-m", type=float, default=live.seat_ahead_m, metavar="M",
+                      help="with --pipeline: the sensor's distance ahead of the rear axle, as [pipeline] seat_ahead_m "
+                           "(a realistic demo: its summary.json 'pipeline')")
+    pipe.add_argument("--wheelbase-m", type=float, default=live.wheelbase_m, metavar="M",
+                      help="with --pipeline: the buses' wheelbase, as [pipeline] wheelbase_m (needed when --seat-ahead-m > 0)")
     pipe.add_argument("--no-fleet-gains", action="store_true",
                       help="with --pipeline: skip the fleet cross-calibration at the end (per-bus gains, drift alarms; "
                            "docs/calibration.md)")

@@ -131,7 +131,7 @@ def test_minimal_config_gets_documented_defaults(tmp_path):
     (MINIMAL + '[ingest]\nflush_s = 0\n', ["[ingest]", "'flush_s' must be positive", "0.0"]),
     (MINIMAL + '[map]\nevery_s = -1\n', ["[map]", "'every_s' must be >= 0"]),
     (MINIMAL + '[aggregator]\nmin_passes = 0\n', ["'min_passes' must be at least 1"]),
-    (MINIMAL + 'estimator = "spectral"\n', ["[pipeline]", "estimator must be 'reconstruction' or 'ratio'", "'spectral'"]),
+    (MINIMAL + 'estimator = "spectral"\n', ["[pipeline]", "estimator must be one of 'reconstruction', 'ratio'", "'spectral'"]),
     (MINIMAL + 'sensor_noise_m_s2 = -0.1\n', ["[pipeline]", "sensor_noise_m_s2", "-0.1"]),
     (MINIMAL + 'seat_ahead_m = 3.0\nwheelbase_m = 5.9\n', ["[pipeline]", "0.4 × wheelbase_m", "3.0"]),
     (MINIMAL + 'seat_ahead_m = 1.0\n', ["[pipeline]", "seat_ahead_m", "wheelbase_m"]),
