@@ -95,12 +95,25 @@ def demo_routes(network) -> list:
     return load_routes(files, network, stops_lonlat=read_stops(str(STOPS)))
 
 
-def model_calibration(opts: DemoOptions, road_params) -> Any:
-    """The model-derived BRI→IRI table for the simulated city's roads (same ISO 8608 population)."""
+def model_calibration(opts: DemoOptions, road_params, seat_ahead_m: float = 0.0, wheelbase_m: float = 0.0) -> Any:
+    """The model-derived BRI→IRI table for the simulated city's roads (same ISO 8608 population),
+    for the bus type's seat position (the estimators' `seat_ahead_m` / `wheelbase_m`)."""
     from busride.pipeline.science.calibration_model import derive_model_table
 
     return derive_model_table(profiles=opts.calibration_profiles, length_m=500.0, class_range=road_params.class_range,
-                              waviness=road_params.waviness, seed=opts.seed)
+                              waviness=road_params.waviness, seed=opts.seed, seat_ahead_m=seat_ahead_m,
+                              wheelbase_m=wheelbase_m)
+
+
+def seat_geometry(seat_model: str) -> tuple[float, float]:
+    """(seat_ahead_m, wheelbase_m) of the simulated bus type, as a deployment states its installation's:
+    the half-bus's nominal geometry in the realistic city, 0/0 (over the rear axle) otherwise. One
+    source for the model table and the reconstruction."""
+    if seat_model == "half-bus":
+        from busride.edge.sim.halfbus import HalfBusParams
+        nominal = HalfBusParams()
+        return nominal.seat_ahead_m, nominal.wheelbase_m
+    return 0.0, 0.0
 
 
 # Flow control: the simulator generates far faster than real time, ingest archives and confirms at
@@ -185,7 +198,8 @@ def run_demo(opts: DemoOptions, say: Callable[[str], None] = print, stop: Any = 
         say(f"  scenario {params.scenario}: seat model {params.seat_model}, truth weighting {params.truth_weighting}, "
             f"sensor gains ±{params.sensor_gain_spread:.0%}, drift {drift} (truth/buses.csv)")
 
-    calibration = model_calibration(opts, params.road)
+    seat_ahead_m, wheelbase_m = seat_geometry(params.seat_model)
+    calibration = model_calibration(opts, params.road, seat_ahead_m, wheelbase_m)
     calibration.save(out / "calibration.json")
     say(f"  calibration: model-derived b1(v) = {', '.join(f'{b:.3f}' for b in calibration.b1)} at "
         f"{', '.join(f'{v:g}' for v in calibration.speeds_kmh)} km/h")
@@ -195,13 +209,8 @@ def run_demo(opts: DemoOptions, say: Callable[[str], None] = print, stop: Any = 
     say(f"  zenoh: {endpoint}, mutual TLS and the roster's access control (identities router, ingest, sim)" if opts.certs else
         f"  zenoh: {endpoint}, plain TCP on loopback only (no TLS: nothing leaves this machine; --certs DIR or "
         "docs/security.md for a secure deployment)")
-    # the estimators are told the simulated sensor's noise and where it sits on the bus type (the
-    # half-bus's nominal geometry in the realistic city), as a deployment states its installation's
-    seat_ahead_m, wheelbase_m = 0.0, 0.0
-    if params.seat_model == "half-bus":
-        from busride.edge.sim.halfbus import HalfBusParams
-        nominal = HalfBusParams()
-        seat_ahead_m, wheelbase_m = nominal.seat_ahead_m, nominal.wheelbase_m
+    # the estimators are told the simulated sensor's noise and where it sits on the bus type
+    # (`seat_geometry`, the same numbers the model table was derived for)
     stage = PipelineStage(network, {"default": calibration}, store, estimator=opts.estimator, noise_m_s2=params.noise_mps2,
                           seat_ahead_m=seat_ahead_m, wheelbase_m=wheelbase_m)
     n_records = 0

@@ -373,6 +373,9 @@ def _cmd_calibrate(args: argparse.Namespace) -> int:
     if (args.survey is None) != (args.passes is None):
         raise UserError("field calibration needs both --survey and --passes")
     if args.survey is not None:
+        if args.seat_ahead_m or args.wheelbase_m:
+            raise UserError("--seat-ahead-m / --wheelbase-m are for a model calibration: a field calibration measures "
+                            "the buses as they are")
         tables, fits = _field_calibration(args)
         return _table_output(args, tables, fits)
     if args.report:
@@ -400,11 +403,17 @@ def _model_calibration(args: argparse.Namespace):
     except ValueError as exc:
         raise UserError(f"--class-range: {exc}") from None
     params = _params(args.params)
+    from busride.pipeline.science.calibration_model import check_seat
+    try:
+        check_seat(args.seat_ahead_m, args.wheelbase_m)
+    except ValueError as exc:
+        raise UserError(f"--seat-ahead-m / --wheelbase-m: {exc}") from None
     with tqdm(total=args.profiles * len(speeds), desc="calibrate", unit="run", file=sys.stderr, disable=None) as bar:
         try:
             return derive_model_table(profiles=args.profiles, length_m=args.length, class_range=args.class_range,
                                       waviness=args.waviness, speeds_kmh=speeds, seed=args.seed, dx_m=args.dx,
-                                      interval_m=args.interval, fs_hz=args.fs, params=params, progress=bar.update)
+                                      interval_m=args.interval, fs_hz=args.fs, params=params, progress=bar.update,
+                                      seat_ahead_m=args.seat_ahead_m, wheelbase_m=args.wheelbase_m)
         except ValueError as exc:
             raise UserError(str(exc)) from None
 
@@ -605,6 +614,11 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     p.add_argument("--seed", type=int, default=0, metavar="N", help="random seed: model profiles, field bootstrap (default: 0)")
     p.add_argument("--params", choices=("paper", "table5"), default="paper", help="quarter-bus parameter set (see `busride ride`)")
     p.add_argument("--fs", type=float, default=400.0, metavar="HZ", help="simulation rate in Hz (default: 400)")
+    p.add_argument("--seat-ahead-m", type=float, default=0.0, metavar="M",
+                   help="model calibration: the seat sensor's distance ahead of the rear axle, as [pipeline] seat_ahead_m "
+                        "(default: 0, over it; docs/calibration.md)")
+    p.add_argument("--wheelbase-m", type=float, default=0.0, metavar="M",
+                   help="model calibration: the bus type's wheelbase, as [pipeline] wheelbase_m (needed with --seat-ahead-m)")
     p.add_argument("--survey", metavar="SURVEY.csv", help="field calibration: surveyed IRI, columns segment_id,iri_m_per_km")
     p.add_argument("--passes", metavar="PASSES.csv",
                    help="field calibration: the pipeline's passes CSV (segment_id,bus_type,speed_kmh,bri_m_s2,flags); "
