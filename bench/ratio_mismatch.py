@@ -13,6 +13,8 @@ its error against the golden car of the same 100 m (run from the profile's start
 Tables: ``nominal`` — the quarter-bus with the seat over the axle (the demo's table before this
 bench); ``geo`` — the same, the seat 1 m ahead of the rear axle on the 5.9 m wheelbase
 (`derive_model_table(seat_ahead_m=1, wheelbase_m=5.9)`: the nominal half-bus's geometry);
+``geo_wav`` — as ``geo`` over profiles of waviness uniform 1.8–3.0 (`waviness_range`: the roads'
+stated range, as the realistic demo derives its table);
 ``oracle`` — b1(v) fitted (through the origin, per speed, log-log in v) on the very passes it is
 applied to: what remains is the estimator's own limit on that population (a BRI-only estimator
 cannot know a segment's waviness or its bus's exact parameters).
@@ -107,23 +109,92 @@ def score(p: np.ndarray, b1) -> dict:
             "p90": float(np.quantile(np.abs(e), 0.9))}
 
 
+def demo_breakdown(out_dir: str, table_path: str | None = None) -> None:
+    """The ratio's error sources on a finished demo (read-only): per segment (≥ 80 m, ≥ 5 usable passes
+    with a matching simulator pass, as accuracy.json's goal stratum), the median pass IRI over the true
+    IRI with the stored BRI (as mapped), the stored BRI divided by the pass's true sensor gain, and the
+    true BRI at the true speed (the oracle); then the oracle's error by the segment's waviness and by
+    whether it starts its section (the truth's golden car restarts there, edge/sim/truth.py)."""
+    import csv
+    import sqlite3
+
+    from busride.app.accuracy import _match
+    from busride.pipeline.science.calibration import load_calibration
+    d = Path(out_dir)
+    table = load_calibration(table_path or str(d / "calibration.json"))
+    con = sqlite3.connect(f"file:{d / 'segments.sqlite'}?mode=ro", uri=True)
+    seg = {r["segment_id"]: r for r in csv.DictReader(open(d / "truth" / "segments.csv")) if r["iri_m_per_km"]}
+    truth: dict = {}
+    for r in csv.DictReader(open(d / "truth" / "passes.csv")):
+        truth.setdefault((r["bus_id"], r["segment_id"]), []).append({
+            "t0": int(r["t_enter_ns"]) / 1e9, "t1": int(r["t_exit_ns"]) / 1e9, "bri": float(r["bri_m_s2"]),
+            "speed_kmh": float(r["speed_kmh"]), "gain": float(r.get("sensor_gain") or 1.0)})
+
+    class P:   # the fields accuracy._match reads
+        def __init__(self, row):
+            self.bus_id, self.segment_id, t0, t1, self.bri, self.speed, self.recon = row
+            self.t_enter_s, self.t_exit_s = t0 / 1e9, t1 / 1e9
+    per: dict = {}
+    for row in con.execute("select bus_id, segment_id, t_enter_ns, t_exit_ns, bri_m_s2, speed_kmh, "
+                           "iri_reconstruction_m_per_km from passes where flags = '' or flags is null"):
+        p = P(row)
+        tp = _match(p, truth)
+        if p.segment_id not in seg or tp is None or p.recon is None or not np.isfinite(p.recon):
+            continue
+        per.setdefault(p.segment_id, []).append((p.bri, p.speed, tp["gain"], tp["bri"], tp["speed_kmh"]))
+    rows = []
+    for sid, v in per.items():
+        s = seg[sid]
+        if len(v) < 5 or float(s["length_m"]) < 80:
+            continue
+        a = np.array(v)
+        true = float(s["iri_m_per_km"])
+        e = [float(np.nanmedian(b / table.b1_at(sp))) / true - 1 for b, sp in     # NaN: outside the speeds
+             ((a[:, 0], a[:, 1]), (a[:, 0] / a[:, 2], a[:, 1]), (a[:, 3], a[:, 4]))]
+        rows.append((*e, float(s.get("waviness") or 2.0), float(s["chainage_from_m"]) == 0.0))
+    r = np.array(rows)
+    print(f"\ndemo {out_dir}, table {table_path or 'calibration.json'}: {len(r)} segments ≥ 80 m with ≥ 5 passes")
+    print(f"  {'':34s} {'segs':>4s} {'bias':>7s} {'med|err|':>8s} {'p90|err|':>8s}")
+
+    def line(label: str, e: np.ndarray) -> None:
+        print(f"  {label:34s} {e.size:4d} {100 * np.median(e):+6.1f}% {100 * np.median(np.abs(e)):7.1f}% "
+              f"{100 * np.quantile(np.abs(e), 0.9):7.1f}%")
+    line("stored BRI (as mapped)", r[:, 0])
+    line("stored BRI / true gain", r[:, 1])
+    line("true BRI, true speed (oracle)", r[:, 2])
+    for label, m in (("oracle, waviness < 2.2", r[:, 3] < 2.2), ("oracle, waviness 2.2–2.6", (r[:, 3] >= 2.2) & (r[:, 3] < 2.6)),
+                     ("oracle, waviness ≥ 2.6", r[:, 3] >= 2.6), ("oracle, segment starts its section", r[:, 4] == 1),
+                     ("oracle, inside its section", r[:, 4] == 0)):
+        if m.any():
+            line(label, r[m, 2])
+    k, c = np.polyfit(r[:, 3], np.log1p(r[:, 2]), 1)
+    print(f"  oracle log error against waviness: slope {k:+.2f} per unit w (ρ {np.corrcoef(r[:, 3], r[:, 2])[0, 1]:+.2f})")
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     ap.add_argument("--segments", type=int, default=120)
     ap.add_argument("--passes", type=int, default=5)
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--only", nargs="*", default=None, help="factor names (default: all)")
+    ap.add_argument("--demo", default=None, help="only break down a finished demo's output dir (read-only)")
+    ap.add_argument("--table", default=None, help="with --demo: the table to read its BRI with (default: its own)")
     a = ap.parse_args()
+    if a.demo:
+        demo_breakdown(a.demo, a.table)
+        return
     nominal = HalfBusParams()
     tables = {"nominal": derive_model_table(profiles=60, class_range="A-B", seed=0),
               "geo": derive_model_table(profiles=60, class_range="A-B", seed=0, seat_ahead_m=nominal.seat_ahead_m,
-                                        wheelbase_m=nominal.wheelbase_m)}
+                                        wheelbase_m=nominal.wheelbase_m),
+              "geo_wav": derive_model_table(profiles=60, class_range="A-B", seed=0, seat_ahead_m=nominal.seat_ahead_m,
+                                            wheelbase_m=nominal.wheelbase_m, waviness_range=(1.8, 3.0))}
     print(f"{a.segments} segments × {a.passes} passes per factor (same segments and speeds, {SPEEDS_KMH[0]:g}–"
           f"{SPEEDS_KMH[1]:g} km/h), segment 100 m, fs {FS:g} Hz, noise {NOISE} m/s²; per segment the median pass")
     print(f"{'factor':12s} {'table':8s} {'segs':>5s} {'bias':>8s} {'med|err|':>9s} {'p90|err|':>9s}")
     for nm in a.only or FACTORS:
         p = segment_passes(nm, a.segments, a.passes, a.seed)
-        for label, b1 in (("nominal", tables["nominal"].b1_at), ("geo", tables["geo"].b1_at), ("oracle", oracle_b1(p))):
+        for label, b1 in [*((k, t.b1_at) for k, t in tables.items()), ("oracle", oracle_b1(p))]:
             s = score(p, b1)
             print(f"{nm:12s} {label:8s} {s['segments']:5d} {100 * s['bias']:+7.1f}% {100 * s['med']:8.1f}% "
                   f"{100 * s['p90']:8.1f}%", flush=True)

@@ -96,13 +96,14 @@ def demo_routes(network) -> list:
 
 
 def model_calibration(opts: DemoOptions, road_params, seat_ahead_m: float = 0.0, wheelbase_m: float = 0.0) -> Any:
-    """The model-derived BRI→IRI table for the simulated city's roads (same ISO 8608 population),
-    for the bus type's seat position (the estimators' `seat_ahead_m` / `wheelbase_m`)."""
+    """The model-derived BRI→IRI table for the simulated city's roads (same ISO 8608 population: class
+    range, waviness or waviness range), for the bus type's seat position (the estimators'
+    `seat_ahead_m` / `wheelbase_m`)."""
     from busride.pipeline.science.calibration_model import derive_model_table
 
     return derive_model_table(profiles=opts.calibration_profiles, length_m=500.0, class_range=road_params.class_range,
                               waviness=road_params.waviness, seed=opts.seed, seat_ahead_m=seat_ahead_m,
-                              wheelbase_m=wheelbase_m)
+                              wheelbase_m=wheelbase_m, waviness_range=road_params.waviness_range)
 
 
 def seat_geometry(seat_model: str) -> tuple[float, float]:

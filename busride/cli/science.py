@@ -408,12 +408,21 @@ def _model_calibration(args: argparse.Namespace):
         check_seat(args.seat_ahead_m, args.wheelbase_m)
     except ValueError as exc:
         raise UserError(f"--seat-ahead-m / --wheelbase-m: {exc}") from None
+    wav_range = None
+    if args.waviness_range is not None:
+        try:
+            wav_range = tuple(float(w) for w in args.waviness_range.split("-"))
+        except ValueError:
+            wav_range = ()
+        if len(wav_range) != 2 or not all(math.isfinite(w) and w > 0 for w in wav_range) or wav_range[0] > wav_range[1]:
+            raise UserError(f"--waviness-range must be LO-HI with 0 < LO ≤ HI (e.g. 1.8-3.0), got {args.waviness_range!r}")
     with tqdm(total=args.profiles * len(speeds), desc="calibrate", unit="run", file=sys.stderr, disable=None) as bar:
         try:
             return derive_model_table(profiles=args.profiles, length_m=args.length, class_range=args.class_range,
                                       waviness=args.waviness, speeds_kmh=speeds, seed=args.seed, dx_m=args.dx,
                                       interval_m=args.interval, fs_hz=args.fs, params=params, progress=bar.update,
-                                      seat_ahead_m=args.seat_ahead_m, wheelbase_m=args.wheelbase_m)
+                                      seat_ahead_m=args.seat_ahead_m, wheelbase_m=args.wheelbase_m,
+                                      waviness_range=wav_range)
         except ValueError as exc:
             raise UserError(str(exc)) from None
 
@@ -614,6 +623,9 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     p.add_argument("--seed", type=int, default=0, metavar="N", help="random seed: model profiles, field bootstrap (default: 0)")
     p.add_argument("--params", choices=("paper", "table5"), default="paper", help="quarter-bus parameter set (see `busride ride`)")
     p.add_argument("--fs", type=float, default=400.0, metavar="HZ", help="simulation rate in Hz (default: 400)")
+    p.add_argument("--waviness-range", default=None, metavar="LO-HI",
+                   help="model calibration: each profile's waviness uniform in LO-HI (e.g. 1.8-3.0: the roads' stated "
+                        "range) instead of --waviness")
     p.add_argument("--seat-ahead-m", type=float, default=0.0, metavar="M",
                    help="model calibration: the seat sensor's distance ahead of the rear axle, as [pipeline] seat_ahead_m "
                         "(default: 0, over it; docs/calibration.md)")

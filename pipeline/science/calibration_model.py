@@ -71,10 +71,12 @@ def derive_model_table(*, profiles: int = 100, length_m: float = 500.0, class_ra
                        speeds_kmh: Sequence[float] = DEFAULT_SPEEDS_KMH, seed: int = 0, dx_m: float = 0.025,
                        interval_m: float = 100.0, fs_hz: float = 400.0, params: QuarterBusParams | None = None,
                        progress: Callable[[int], None] | None = None, seat_ahead_m: float = 0.0,
-                       wheelbase_m: float = 0.0) -> CalibrationTable:
+                       wheelbase_m: float = 0.0, waviness_range: tuple[float, float] | None = None) -> CalibrationTable:
     """Simulate the quarter-bus over ``profiles`` generated profiles (G_d(n0) log-uniform over the
     class range) at each speed and fit b1 per speed bin through the origin; ``seat_ahead_m`` /
     ``wheelbase_m``: the bus type's seat position (module docstring; 0/0: over the rear axle).
+    ``waviness_range``: each profile's waviness uniform in it (the roads' stated range, as their
+    class range) instead of ``waviness`` (docs/calibration.md "The model table's road population").
     Raises ValueError on bad arguments or too few intervals to fit."""
     params = params or QuarterBusParams.paper()
     check_seat(seat_ahead_m, wheelbase_m)
@@ -82,13 +84,22 @@ def derive_model_table(*, profiles: int = 100, length_m: float = 500.0, class_ra
     lo, hi = iso8608.gd_range(class_range)
     rng = np.random.default_rng(seed)
     gd = np.exp(rng.uniform(np.log(lo), np.log(hi), size=profiles))     # log-uniform G_d(n0)
+    if waviness_range is not None:
+        w_lo, w_hi = (float(w) for w in waviness_range)
+        if not (np.isfinite(w_lo) and np.isfinite(w_hi) and 0 < w_lo <= w_hi):
+            raise ValueError(f"waviness range must be 0 < low ≤ high, got {waviness_range}")
+        wav = rng.uniform(w_lo, w_hi, size=profiles)      # drawn only then: the single-w draws stay as they were
     chunk = max(1, min(profiles, 16))
     # a seat ahead of the rear axle: the profile runs on by the wheelbase (+ a sample) for the front axle
     extra = 0.0 if seat_ahead_m == 0 else float(np.ceil(wheelbase_m / dx_m) + 1) * dx_m
     parts = []
     for s in range(0, profiles, chunk):
-        elev = iso8608.generate_profile(length_m + extra, dx_m, gd_n0=gd[s:s + chunk], waviness=waviness, seed=rng,
-                                        count=len(gd[s:s + chunk]))
+        if waviness_range is None:
+            elev = iso8608.generate_profile(length_m + extra, dx_m, gd_n0=gd[s:s + chunk], waviness=waviness, seed=rng,
+                                            count=len(gd[s:s + chunk]))
+        else:
+            elev = np.vstack([iso8608.generate_profile(length_m + extra, dx_m, gd_n0=float(g), waviness=float(w), seed=rng)
+                              for g, w in zip(gd[s:s + chunk], wav[s:s + chunk])])
         length = (elev.shape[1] - 1) * dx_m - extra
         edges = interval_edges(length, interval_m)
         full = np.diff(edges) >= interval_m - 1e-9         # fit on whole intervals only
@@ -107,7 +118,10 @@ def derive_model_table(*, profiles: int = 100, length_m: float = 500.0, class_ra
     try:
         return fit_table(bri, iri, v, speeds, bin_width_kmh=bin_width, interval_m=interval_m,
                          source=(f"busride calibrate: quarter-bus ({params.name}) over {profiles} ISO 8608 profiles, "
-                                 f"classes {class_range}, w={waviness:g}, {length_m:g} m, dx={dx_m:g} m, "
+                                 f"classes {class_range}, "
+                                 + (f"w={waviness:g}" if waviness_range is None else
+                                    f"w uniform {waviness_range[0]:g}–{waviness_range[1]:g}")
+                                 + f", {length_m:g} m, dx={dx_m:g} m, "
                                  f"seed {seed}, fs={fs_hz:g} Hz"
                                  + (f", seat {seat_ahead_m:g} m ahead of the rear axle on a {wheelbase_m:g} m "
                                     "wheelbase" if seat_ahead_m else "")),

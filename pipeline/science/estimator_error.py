@@ -24,8 +24,9 @@ from typing import Sequence
 import numpy as np
 
 from busride.pipeline.science import iso8608
+from busride.pipeline.science.calibration_model import seat_bri_batch
 from busride.pipeline.science.iri import interval_edges, iri_intervals
-from busride.pipeline.science.quarter_bus import QuarterBusParams, bri_batch
+from busride.pipeline.science.quarter_bus import QuarterBusParams
 
 #: Measured with `measure_ratio_shared_error()` defaults (400 profiles, classes A-B, w = 2, speeds
 #: 20/30/40/50 km/h, seed 0): segment length (m) → SD of the shared log ratio error (relative).
@@ -48,22 +49,36 @@ def shared_error_rel(length_m: float | None, estimator: str = "ratio") -> float:
 def measure_ratio_shared_error(lengths_m: Sequence[float] = (25.0, 50.0, 100.0, 200.0), *, profiles: int = 400,
                                profile_length_m: float = 400.0, speeds_kmh: Sequence[float] = (20.0, 30.0, 40.0, 50.0),
                                class_range: str = "A-B", waviness: float = 2.0, seed: int = 0, dx_m: float = 0.05,
-                               fs_hz: float = 400.0, params: QuarterBusParams | None = None) -> dict[float, dict[str, float]]:
+                               fs_hz: float = 400.0, params: QuarterBusParams | None = None,
+                               waviness_range: tuple[float, float] | None = None, seat_ahead_m: float = 0.0,
+                               wheelbase_m: float = 0.0) -> dict[float, dict[str, float]]:
     """Per segment length: ``shared`` (SD across intervals of the speed-averaged log residual),
-    ``per_pass`` (SD of one pass's log residual) and ``intervals`` (how many were measured)."""
+    ``per_pass`` (SD of one pass's log residual) and ``intervals`` (how many were measured).
+    ``waviness_range``: each profile's waviness uniform in it (a city's roads) instead of
+    ``waviness``; ``seat_ahead_m`` / ``wheelbase_m``: the bus type's seat position
+    (`calibration_model.seat_bri_batch`). The defaults give the stored figures bit for bit."""
     params = params or QuarterBusParams.paper()
     rng = np.random.default_rng(seed)
     lo, hi = iso8608.gd_range(class_range)
     gd = np.exp(rng.uniform(np.log(lo), np.log(hi), size=profiles))
-    elev = iso8608.generate_profile(profile_length_m, dx_m, gd_n0=gd, waviness=waviness, seed=rng, count=profiles)
-    length = (elev.shape[1] - 1) * dx_m
+    extra = 0.0 if seat_ahead_m == 0 else float(np.ceil(wheelbase_m / dx_m) + 1) * dx_m   # the front axle's road
+    if waviness_range is None:
+        elev = iso8608.generate_profile(profile_length_m + extra, dx_m, gd_n0=gd, waviness=waviness, seed=rng,
+                                        count=profiles)
+    else:
+        w = rng.uniform(*waviness_range, size=profiles)
+        elev = np.vstack([iso8608.generate_profile(profile_length_m + extra, dx_m, gd_n0=g, waviness=float(wi), seed=rng)
+                          for g, wi in zip(gd, w)])
+    length = (elev.shape[1] - 1) * dx_m - extra
     speeds = np.asarray(speeds_kmh, float) / 3.6
     out: dict[float, dict[str, float]] = {}
     for L in lengths_m:
         edges = interval_edges(length, float(L))
         full = np.diff(edges) >= float(L) - 1e-9
-        iri = np.array([[iv.iri_m_per_km for iv in iri_intervals(e, dx_m, float(L)).intervals] for e in elev])[:, full]
-        bri = bri_batch(elev, dx_m, speeds, edges, fs_hz, params)[:, :, full]       # (profile, speed, interval)
+        iri = np.array([[iv.iri_m_per_km for iv in iri_intervals(e, dx_m, float(L)).intervals][:len(edges) - 1]
+                        for e in elev])[:, full]
+        bri = seat_bri_batch(elev, dx_m, speeds, edges, fs_hz, params, seat_ahead_m,
+                             wheelbase_m)[:, :, full]       # (profile, speed, interval)
         r = np.log(bri) - np.log(iri)[:, None, :]
         r = r - r.mean(axis=(0, 2), keepdims=True)          # perfect calibration: b1(v) of this population
         per_segment = r.mean(axis=1).ravel()                 # a segment's passes at mixed speeds

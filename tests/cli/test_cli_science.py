@@ -205,6 +205,29 @@ def test_calibrate_model_contract_and_table_file(cli, tmp_path):
     assert again["b1"] == out["b1"]                                                     # seeded
 
 
+def test_calibrate_model_for_the_bus_types_seat_and_roads(cli, tmp_path):
+    """--seat-ahead-m / --wheelbase-m: the seat between the axles rides (1 − a)·rear + a·front, a = d/L;
+    where the comb (1 − a + a·e^{jφ}) is dense (low speed) the mean power factor is 1 − 2a(1 − a):
+    a = 1/5.9 → √0.719 = 0.848 on b1 (measured 0.85–0.87 at 10–20 km/h; ±5 %)."""
+    common = ("calibrate", "--profiles", "6", "--length", "200", "--class-range", "A-B", "--speeds", "10,20",
+              "--seed", "2", "--format", "json")
+    base = _json(cli(*common))
+    geo = _json(cli(*common, "--seat-ahead-m", "1", "--wheelbase-m", "5.9"))
+    a = 1 / 5.9
+    for b, g in zip(base["b1"], geo["b1"]):
+        assert g / b == pytest.approx(np.sqrt(1 - 2 * a * (1 - a)), rel=0.05)
+    assert "seat 1 m ahead of the rear axle on a 5.9 m wheelbase" in geo["source"]
+    wav = _json(cli(*common, "--waviness-range", "1.8-3.0"))
+    assert "w uniform 1.8–3" in wav["source"] and wav["b1"] != base["b1"]
+    assert "--seat-ahead-m / --wheelbase-m" in _error(cli, *common, "--seat-ahead-m", "3", "--wheelbase-m", "5.9")
+    assert "--seat-ahead-m / --wheelbase-m" in _error(cli, *common, "--seat-ahead-m", "1")
+    assert "--waviness-range must be LO-HI" in _error(cli, *common, "--waviness-range", "3-1.8")
+    assert "--waviness-range must be LO-HI" in _error(cli, *common, "--waviness-range", "2")
+    survey, passes = _field_files(tmp_path)
+    assert "field calibration measures" in _error(cli, "calibrate", "--survey", str(survey), "--passes", str(passes),
+                                                  "--seat-ahead-m", "1", "--wheelbase-m", "5.9")
+
+
 def _field_files(tmp_path, b1=(0.08, 0.14), flagged_bad=True):
     rng = np.random.default_rng(0)
     segs = [f"S{i:03d}" for i in range(40)]
