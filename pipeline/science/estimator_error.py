@@ -15,6 +15,9 @@ driven at mixed speeds), and the standard deviation of that mean across interval
 `RATIO_SHARED_SE_REL` holds the figures measured with the defaults (the numbers in
 docs/calibration.md, re-measured by tests/pipeline/science/test_estimator_error.py);
 `shared_error_rel(length_m)` interpolates them log-log in length (clamped at the ends).
+The realistic city's population (w 1.8–3.0, the seat 1 m ahead of the rear axle) measures 13–45 %
+higher, below that table's own per-pass σ, so the floor does not bind there (docs/calibration.md
+§Segment intervals).
 """
 
 from __future__ import annotations

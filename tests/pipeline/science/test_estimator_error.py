@@ -23,3 +23,12 @@ def test_interpolation_between_lengths():
     assert shared_error_rel(None) == shared_error_rel(100.0)
     with pytest.raises(ValueError):
         shared_error_rel(100.0, "spectral")
+
+
+def test_realistic_population_figure_holds_on_an_independent_draw():
+    """docs/calibration.md §Segment intervals: the realistic city's roads (w 1.8–3.0) and seat (1 m ahead
+    of the rear axle on 5.9 m) share 0.085 at 100 m (400 profiles, seed 0); re-measured on 60 others."""
+    got = measure_ratio_shared_error((100.0,), profiles=60, seed=7, waviness_range=(1.8, 3.0), seat_ahead_m=1.0,
+                                     wheelbase_m=5.9)[100.0]
+    assert got["shared"] == pytest.approx(0.085, rel=0.25)
+    assert got["shared"] < got["per_pass"]
