@@ -22,6 +22,10 @@ def test_demo_realistic_writes_the_drifting_bus_to_the_truth(cli, tmp_path: Path
     assert all(0.9 <= float(b["gain"]) <= 1.1 for b in buses) and len({b["gain"] for b in buses}) == 3
     assert {b["seat_model"] for b in buses} == {"half-bus"}
     assert (out / "passes.csv").exists() and (out / "accuracy.json").exists()
+    # the model table is the bus type's (the seat the reconstruction is told) on the city's roads
+    import json
+    source = json.loads((out / "calibration.json").read_text())["source"]
+    assert "seat 1 m ahead of the rear axle on a 5.9 m wheelbase" in source and "w uniform 1.8–3" in source
 
 
 def test_demo_default_truth_has_exact_gains(cli, tmp_path: Path):
