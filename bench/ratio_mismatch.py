@@ -33,7 +33,7 @@ Factors (the simulator's half-bus from `edge/sim/halfbus.py`, independent of the
 Per row and table: segments, bias (median signed error), median and p90 |error|.
 
 Run: ``.venv/bin/python bench/ratio_mismatch.py [--segments 120] [--passes 5] [--seed 0]``
-(≈ 2–4 min on a loaded 2-core machine).
+(≈ 11 min for all factors on a heavily loaded 2-core machine; `--only NAME` for one).
 """
 
 from __future__ import annotations
