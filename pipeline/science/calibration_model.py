@@ -25,8 +25,7 @@ from busride.pipeline.science.calibration import CalibrationTable, fit_table
 from busride.pipeline.science.iri import bin_means, interval_edges, iri_intervals
 from busride.pipeline.science.quarter_bus import (DEFAULT_RUN_IN_S, QuarterBusParams, _simulate_positions, _weighted,
                                                   bri_batch)
-
-SEAT_MAX_SHARE = 0.4      # as the reconstruction: near mid-wheelbase the seat's response has zeros
+from busride.pipeline.science.reconstruction import SEAT_MAX_SHARE   # one limit for the table and the inverse
 
 DEFAULT_SPEEDS_KMH = (10.0, 20.0, 30.0, 40.0, 50.0, 60.0, 70.0, 80.0)
 
@@ -76,7 +75,8 @@ def derive_model_table(*, profiles: int = 100, length_m: float = 500.0, class_ra
     class range) at each speed and fit b1 per speed bin through the origin; ``seat_ahead_m`` /
     ``wheelbase_m``: the bus type's seat position (module docstring; 0/0: over the rear axle).
     ``waviness_range``: each profile's waviness uniform in it (the roads' stated range, as their
-    class range) instead of ``waviness`` (docs/calibration.md "The model table's road population").
+    class range) instead of ``waviness`` (docs/calibration.md "The model table for a bus type and its
+    roads").
     Raises ValueError on bad arguments or too few intervals to fit."""
     params = params or QuarterBusParams.paper()
     check_seat(seat_ahead_m, wheelbase_m)
