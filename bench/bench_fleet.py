@@ -505,6 +505,9 @@ def run_step_run(ep: str, router_pid: int, n: int, seconds: float, warm: float, 
             procs.wait_ready()
             names = [p.stem for p in cfgs if p.stem != "agg"]
             rss_ready = sum(proc_rss_mb(p.pid) for p in procs.procs)
+            # per process (worker(s), aggregator, and the shared router) — the router's own baseline is
+            # taken here, at this step's start, as it outlives the steps
+            rss_ready_by = {**{p.stem: proc_rss_mb(q.pid) for p, q in zip(cfgs, procs.procs)}, "router": proc_rss_mb(router_pid)}
             gen = _spawn("loadgen", "--connect", ep, "--buses", str(n), "--seconds", str(warm + seconds), "--block-s", str(block_s))
             time.sleep(1.0)  # let the subscriber / publisher interest settle
             t_start = float(int(time.time()) + 1)
@@ -517,7 +520,8 @@ def run_step_run(ep: str, router_pid: int, n: int, seconds: float, warm: float, 
             def snap() -> dict:
                 st = procs.status(2.0)
                 r = {"t": time.time(), "cpu_s": [proc_cpu_s(p.pid) for p in procs.procs],
-                     "rss_mb": sum(proc_rss_mb(p.pid) for p in procs.procs), "st": st}
+                     "rss_mb": sum(proc_rss_mb(p.pid) for p in procs.procs), "st": st,
+                     "rss_by": {**{p.stem: proc_rss_mb(q.pid) for p, q in zip(cfgs, procs.procs)}, "router": proc_rss_mb(router_pid)}}
                 r.update(_sum_counters(st, names))
                 snaps.append(r)
                 return r
@@ -575,6 +579,9 @@ def run_step_run(ep: str, router_pid: int, n: int, seconds: float, warm: float, 
         "router_cpu_core": r_cpu / (t_gen_end - t_start), "sut_cpu_core": sum(cpu), "proc_cpu_core": dict(zip([p.stem for p in cfgs], cpu)),
         "rss_mb": b["rss_mb"], "rss_ready_mb": rss_ready,
         "rss_growth_kb_per_bus_s": (b["rss_mb"] - a["rss_mb"]) / wall / n * 1e3,
+        "rss_by_process_mb": b["rss_by"], "rss_ready_by_process_mb": rss_ready_by,
+        "rss_per_bus_mb_by_process": {k: (b["rss_by"][k] - rss_ready_by[k]) / n for k in rss_ready_by},
+        "rss_growth_last_kb_per_bus_s": _late_growth(win, n),
         "traffic_s": b["t"] - t_start,
         "lag_p50_s": pct(lag, 50), "lag_max_s": max(lag) if lag else float("nan"),
         "lag_growth_s": (float(np.mean(lag[half:]) - np.mean(lag[:half]))) if half else 0.0,
@@ -590,6 +597,17 @@ def run_step_run(ep: str, router_pid: int, n: int, seconds: float, warm: float, 
     res["sustained"] = bool(lost == 0 and res["queue_full"] == 0 and res["quarantined"] == 0
                             and res["gen_max_late_s"] < 0.5 and res["lag_growth_s"] < 0.5 and res["drain_s"] <= 5.0)
     return res
+
+
+def _late_growth(win: list[dict], n: int, last_s: float = 60.0) -> dict[str, float]:
+    """RSS growth per process over the window's last ``last_s`` (kB per bus per second): ≈ 0 at a
+    plateau. A step shorter than 2 × last_s has no separate late part (NaN)."""
+    b = win[-1]
+    early = [r for r in win if r["t"] <= b["t"] - last_s]
+    if not early or b["t"] - win[0]["t"] < 2 * last_s:
+        return {k: float("nan") for k in b["rss_by"]}
+    a = early[-1]
+    return {k: (b["rss_by"][k] - a["rss_by"][k]) / (b["t"] - a["t"]) / n * 1e3 for k in b["rss_by"]}
 
 
 def raw_limits(ep: str, block_s: float, n_buses: int = 1000, seconds: float = 6.0) -> dict:
@@ -679,7 +697,8 @@ HEADER = (f"{'buses':>6} {'ok':>4} {'msg/s':>8} {'lost':>6} {'qfull':>6} {'lag50
 def _plateau(steps: list[dict], retain_s: float) -> tuple[float, bool]:
     """Memory per bus at plateau (MB): measured when a step ran past the retention window, else the
     largest sustained step's per-bus RSS extrapolated with its growth rate to ``retain_s`` + its window."""
-    long = [s for s in steps if s.get("traffic_s", 0.0) >= retain_s + 30.0]
+    # past the retention window + one trim period (32 blocks), when the windowing stops growing
+    long = [s for s in steps if s.get("traffic_s", 0.0) >= retain_s + 32.0 + 30.0]
     if long:
         s = long[-1]
         return (s["rss_mb"] - s["rss_ready_mb"]) / s["buses"], True
@@ -688,6 +707,39 @@ def _plateau(steps: list[dict], retain_s: float) -> tuple[float, bool]:
     per_bus = (s["rss_mb"] - s["rss_ready_mb"]) / s["buses"]
     extra_s = max(0.0, retain_s + 32.0 - s["traffic_s"])  # (+ up to 32 blocks before a trim)
     return per_bus + s["rss_growth_kb_per_bus_s"] * extra_s / 1e3, False
+
+
+def _plateau_step(args, best: dict | None, retain_s: float, step, results: dict) -> None:
+    """The memory-plateau step (traffic past the retention window), then memory_per_bus_mb_plateau:
+    RSS growth of the system's processes since ready, per bus; per process too (+ the router)."""
+    ps = args.plateau_seconds or retain_s + 120.0
+    n_p = args.plateau_buses or (max(10, int(best["buses"] * 0.25)) if best else 300)
+    w = args.plateau_workers
+    print(f"\nmemory plateau: {n_p} buses × {w} worker(s) for {ps:g} s (retention window {retain_s:g} s)", flush=True)
+    r = step(n_p, w, ps)
+    r["plateau_step"] = True
+    results["steps" if w == 1 else "steps_2_workers"].append(r)
+    print(_fmt_step(r), flush=True)
+    mb, measured = _plateau([r], retain_s)
+    results["memory_per_bus_mb_plateau"] = mb
+    results["memory_plateau_measured"] = measured
+    results["memory_per_bus_mb_by_process"] = r["rss_per_bus_mb_by_process"]
+    results["memory_growth_last_60s_kb_per_bus_s"] = r["rss_growth_last_kb_per_bus_s"]
+    # a plateau only if the step kept up (a lagging pipeline holds its backlog: memory grows with the
+    # lag) and the RSS stopped growing (< 0.5 kB per bus-second over the last 60 s: < 30 kB per bus)
+    growth = max(r["rss_growth_last_kb_per_bus_s"].values())
+    flat = growth < 0.5
+    results["memory_plateau_valid"] = bool(measured and r["sustained"] and flat)
+    if not results["memory_plateau_valid"]:
+        print(f"WARNING: not a plateau: {'' if r['sustained'] else 'the step was not sustained (lag or loss); '}"
+              f"{'' if flat else f'RSS still grew {growth:.2f} kB per bus-second at the end; '}"
+              f"{'' if measured else 'shorter than the retention window; '}try fewer buses or a longer --plateau-seconds",
+              flush=True)
+    print(f"memory per bus at plateau: {mb:.3f} MB ({'measured' if measured else 'extrapolated from the growth rate'}; "
+          f"{r['traffic_s']:.0f} s of traffic); per process (RSS growth since ready / buses, MB): "
+          + ", ".join(f"{k} {v:.3f}" for k, v in r["rss_per_bus_mb_by_process"].items())
+          + "; growth over the last 60 s (kB/bus/s): "
+          + ", ".join(f"{k} {v:+.2f}" for k, v in r["rss_growth_last_kb_per_bus_s"].items()), flush=True)
 
 
 def main() -> None:
@@ -710,6 +762,12 @@ def main() -> None:
                     "--quick: --seconds)")
     ap.add_argument("--plateau-seconds", type=float, help="traffic of the memory-plateau step (default: the retention "
                     "window + 60 s; --quick: no plateau step, extrapolated)")
+    ap.add_argument("--plateau-buses", type=int, help="fleet of the memory-plateau step (default: 25 %% of the largest "
+                    "sustained one-worker step)")
+    ap.add_argument("--plateau-workers", type=int, choices=[1, 2], default=1,
+                    help="worker processes of the plateau step (2: + the aggregator, RSS reported per process)")
+    ap.add_argument("--plateau-only", action="store_true", help="only the memory-plateau step (--plateau-buses, default 300): "
+                    "no ramp, latency or raw limits")
     ap.add_argument("--warm", type=float, default=6.0, help="warm-up before the window, s (ingest start hold, matcher lag)")
     ap.add_argument("--block-s", type=float, default=1.0, help="accel block length, s (edge --block-s; default 1.0)")
     ap.add_argument("--handoff", choices=["batch", "single"], default="batch",
@@ -739,6 +797,8 @@ def main() -> None:
         SUT_OPTS.extend(["--matcher-lag", str(args.matcher_lag)])
     if args.retain_s is not None:
         SUT_OPTS.extend(["--retain-s", str(args.retain_s)])
+    if args.plateau_only:
+        args.no_two = args.no_latency = args.no_raw = True
     fleets = args.fleets or ([200, 600] if args.quick else [100, 300, 1000, 2000, 3000, 5000, 10000])
     seconds = args.seconds or (8.0 if args.quick else 25.0)
     lat_seconds = args.latency_seconds or (seconds if args.quick else 60.0)
@@ -798,7 +858,7 @@ def main() -> None:
         print(f"ramp: {fleets} buses, {args.warm:g} s warm-up + {seconds:g} s window each; 750 Hz accel in {args.block_s:g} s blocks "
               f"+ 1 Hz GPS; wiring {args.wiring}; {os.cpu_count()} cores, load average {os.getloadavg()[0]:.2f}", flush=True)
         print(HEADER, flush=True)
-        best = ramp(fleets, 1, results["steps"])
+        best = None if args.plateau_only else ramp(fleets, 1, results["steps"])
         best2 = None
         if not args.no_two:
             # two workers: from the one-worker maximum upwards (the smaller sizes say nothing new)
@@ -806,6 +866,8 @@ def main() -> None:
             sizes2 = [b1] + [s for s in fleets if s > b1] if args.quick else [b1, int(b1 * 1.4), int(b1 * 1.8), int(b1 * 2.5)]
             best2 = ramp(sizes2, 2, results["steps_2_workers"])
         allsteps = results["steps"] + results["steps_2_workers"]
+        if args.plateau_only:
+            _plateau_step(args, best, retain_s, step, results)
         print("\nSUT memory growth during the window (kB per bus per second of traffic): "
               + ", ".join(f"{s['buses']}×{s['workers']}w: {s['rss_growth_kb_per_bus_s']:.1f}" for s in allsteps), flush=True)
         prof = next((s["profile"] for s in reversed(results["steps"]) if s.get("profile")), None)
@@ -818,7 +880,8 @@ def main() -> None:
         if best is not None:
             results["cpu_us_per_bus_second"] = best["cpu_us_per_bus_second"] if "cpu_us_per_bus_second" in best else None
         if top is None:
-            print("no step sustained")
+            if not args.plateau_only:
+                print("no step sustained")
         else:
             nmax = top["buses"]
             print(f"\nlargest sustained fleet: {nmax} buses with {top['workers']} worker(s) ({top['msgs_per_s']:.0f} msg/s); "
@@ -837,17 +900,12 @@ def main() -> None:
                 l90 = results["latency"][-1]
                 results["latency_p50_s"], results["latency_p99_s"] = l90["lat_p50_s"], l90["lat_p99_s"]
             if not args.quick and best is not None:
-                ps = args.plateau_seconds or retain_s + 60.0
-                n_p = max(10, int(best["buses"] * 0.25))
-                print(f"\nmemory plateau: {n_p} buses for {ps:g} s (retention window {retain_s:g} s)", flush=True)
-                r = step(n_p, 1, ps)
-                r["plateau_step"] = True
-                results["steps"].append(r)
-                print(_fmt_step(r), flush=True)
-            mb, measured = _plateau(results["steps"], retain_s)
-            results["memory_per_bus_mb_plateau"] = mb
-            results["memory_plateau_measured"] = measured
-            print(f"memory per bus at plateau: {mb:.2f} MB ({'measured' if measured else 'extrapolated from the growth rate'})")
+                _plateau_step(args, best, retain_s, step, results)
+            else:  # --quick: no step past the retention window; extrapolated (and said so)
+                mb, measured = _plateau(results["steps"], retain_s)
+                results["memory_per_bus_mb_plateau"] = mb
+                results["memory_plateau_measured"] = measured
+                print(f"memory per bus at plateau: {mb:.2f} MB ({'measured' if measured else 'extrapolated from the growth rate'})")
         if not args.no_raw:
             raw = raw_limits(ep, args.block_s, *((300, 3.0) if args.quick else ()))
             results["raw"] = raw

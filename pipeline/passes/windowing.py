@@ -55,6 +55,7 @@ from busride.storage.segments.model import time_key_ns
 
 MAX_GPS_WAIT_S = 3600.0  # acceleration kept at most this long waiting for a lagging GPS stream
 LEAD_MAX_S = 60.0        # raw samples kept before a pending crossing: 30 m of lead-in even after a stop
+ORDER_SLACK_S = 5.0      # a bus's next crossing may enter this much before the newest exit seen (boundary timing)
 TRAIL_MAX_S = 10.0       # a pass waits at most this long past its exit for its 20 m trailing record
 GPS_WAIT_S = 60.0        # … and at most this much longer for the GPS fixes that place that record
 
@@ -75,31 +76,58 @@ class _Block:
         return self.t0_s + len(self.samples) / self.rate_hz
 
 
+QMAX = 32767   # int16 codes −QMAX … QMAX (−32768 unused: symmetric about the chunk's mid-range)
+
+
+def quantise(x: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Rows of raw samples (k × n, float) → int16 codes and per-row (offset, step), with
+    x ≈ offset + step·code: offset is the row's mid-range, step its range / (2·QMAX), so the
+    error is ≤ step / 2 (a uniform rounding error, RMS step / √12) whatever the row's level
+    or spread. A constant row has step 0 and decodes exactly."""
+    lo, hi = x.min(axis=1), x.max(axis=1)
+    offset = 0.5 * (lo + hi)
+    step = (hi - lo) / (2 * QMAX)
+    inv = np.divide(1.0, step, out=np.zeros_like(step), where=step > 0)
+    q = np.rint((x - offset[:, None]) * inv[:, None])
+    return np.clip(q, -QMAX, QMAX).astype(np.int16), offset, step
+
+
 class _Chunk:
     """One processed block: the running totals at its start, the W_k filter state at its start and
-    its raw samples (float32). Running totals inside it are recomputed on demand by re-filtering
-    the raw samples from that state (`at`), so no per-sample prefix sums are kept (issue 13)."""
+    its raw samples as int16 codes with the block's offset and step (`quantise`). Running totals
+    inside it are recomputed on demand by re-filtering the decoded samples from that state (`at`),
+    so no per-sample prefix sums are kept (issue 13)."""
 
-    __slots__ = ("t0", "dt", "rate_hz", "state", "raw")
+    __slots__ = ("t0", "dt", "rate_hz", "state", "codes")
 
-    def __init__(self, t0: float, dt: float, rate_hz: float, state: np.ndarray, raw: np.ndarray) -> None:
+    def __init__(self, t0: float, dt: float, rate_hz: float, state: np.ndarray, codes: np.ndarray) -> None:
         self.t0 = t0
         self.dt = dt
         self.rate_hz = rate_hz
-        # float64 [Σa_w²dt, Σa_w⁴dt, valid s, settling s at t0, settle_until_s, W_k zi (sections × 2)]
+        # float64 [Σa_w²dt, Σa_w⁴dt, valid s, settling s at t0, settle_until_s, offset, step,
+        #          W_k zi (sections × 2)]
         self.state = state
-        self.raw = raw   # the block's raw samples (float32, n): the reconstruction's and `at`'s input
+        self.codes = codes   # the block's raw samples, int16 (n): x = offset + step·code
+
+    @property
+    def size(self) -> int:
+        return self.codes.size
+
+    @property
+    def raw(self) -> np.ndarray:
+        """The block's raw samples, decoded (float64): the reconstruction's and `at`'s input."""
+        return self.state[5] + self.state[6] * self.codes
 
     @property
     def t_end(self) -> float:
-        return self.t0 + self.raw.size * self.dt
+        return self.t0 + self.codes.size * self.dt
 
     def at(self, t: float) -> np.ndarray:
         """Running totals at event time t (linear between the sample edges t0 + k·dt, as a
         per-sample prefix sum would give): the totals at t0 plus the samples of this chunk before
-        t, weighted again from the stored filter state. float32 input rounding is the only
-        difference to the original float64 pass (≈ 1e-8 relative; test_windowing_accuracy)."""
-        n = self.raw.size
+        t, weighted again from the stored filter state. The int16 rounding of the input is the only
+        difference to the original float64 pass (≈ 1e-6 relative; test_windowing)."""
+        n = self.codes.size
         base = self.state[:4]
         f = min(max((t - self.t0) / self.dt, 0.0), float(n))
         if n == 0 or f <= 0.0:
@@ -108,8 +136,8 @@ class _Chunk:
         w = f - k
         m = k + 1 if w > 0.0 else k        # samples needed: 0..k-1 whole, sample k by the fraction w
         sos, _ = sos_and_zi(self.rate_hz)
-        zi = self.state[5:].reshape(sos.shape[0], 2)
-        y = signal.sosfilt(sos, self.raw[:m].astype(float), zi=zi)[0]
+        zi = self.state[7:].reshape(sos.shape[0], 2)
+        y = signal.sosfilt(sos, self.state[5] + self.state[6] * self.codes[:m], zi=zi)[0]
         settling = (self.t0 + self.dt * np.arange(m)) < self.state[4]
         valid = ~settling
         y2 = y * y
@@ -143,6 +171,7 @@ class _BusState:
     gps_lon: list[np.ndarray] = field(default_factory=list)
     crossings: list[Any] = field(default_factory=list)
     gps_until_s: float = -math.inf  # newest GPS fix seen: crossings can only come for times before it
+    exits_until_s: float = -math.inf  # newest exit of a crossing seen: the next one enters after it
 
     def cum(self, t: float) -> np.ndarray:
         """Running totals (Σa²dt, Σa⁴dt, valid s, settling s) at event time t."""
@@ -186,7 +215,8 @@ class Windowing:
         self.retain_s = float(retain_s)
         self.rules = rules
         self._buses: dict[str, _BusState] = {}
-        self.stats = {"blocks": 0, "duplicates": 0, "late_dropped": 0, "rejected": 0, "resets": 0, "passes": 0}
+        self.stats = {"blocks": 0, "duplicates": 0, "late_dropped": 0, "rejected": 0, "resets": 0, "passes": 0,
+                      "crossings_out_of_order": 0}
 
     # --- input ----------------------------------------------------------------------------
     def _bus(self, bus: str) -> _BusState:
@@ -255,7 +285,15 @@ class Windowing:
     def add_crossings(self, crossings: Iterable[Any]) -> list[Pass]:
         """Queue matcher crossings; returns the passes that are ready now."""
         for c in crossings:
-            self._bus(c.bus_id).crossings.append(c)
+            st = self._bus(c.bus_id)
+            if float(c.t_enter_s) < st.exits_until_s - ORDER_SLACK_S:
+                # the matcher's chainage is monotone per bus, so this should not happen; if it does,
+                # the record may have been trimmed already (shorter lead-in or no reconstruction)
+                self.stats["crossings_out_of_order"] += 1
+                log.debug("bus %s: crossing %s enters at %.1f s, before the exit %.1f s of an earlier one",
+                          st.bus_id, c.segment_id, float(c.t_enter_s), st.exits_until_s)
+            st.exits_until_s = max(st.exits_until_s, float(c.t_exit_s))
+            st.crossings.append(c)
         return self.poll()
 
     def poll(self) -> list[Pass]:
@@ -362,13 +400,15 @@ class Windowing:
         sums = np.stack((np.where(valid, y2 * dt, 0.0).sum(axis=1), np.where(valid, y2 * y2 * dt, 0.0).sum(axis=1),
                          valid.sum(axis=1) * dt, settling.sum(axis=1) * dt), axis=1)  # (k, 4)
         base = np.stack([st.totals for st in sts])  # (k, 4)
-        state = np.concatenate((base, settle_until[:, None], np.moveaxis(zi_before, 1, 0).reshape(len(sts), -1)), axis=1)
+        codes, offset, step = quantise(raw)
+        state = np.concatenate((base, settle_until[:, None], offset[:, None], step[:, None],
+                                np.moveaxis(zi_before, 1, 0).reshape(len(sts), -1)), axis=1)
         totals = base + sums
         rate_hz = 1.0 / dt
         for j, st in enumerate(sts):
             st.totals = totals[j].copy()
             st.chunks.append(_Chunk(float(t0[j]), dt, st.rate_hz if st.rate_hz is not None else rate_hz,
-                                    state[j].copy(), raw[j].astype(np.float32)))
+                                    state[j].copy(), codes[j].copy()))
             st.chunk_t0.append(float(t0[j]))
             st.chunk_end.append(float(t0[j]) + n * dt)
 
@@ -415,8 +455,9 @@ class Windowing:
             self.add_accel(bus_ids[j], float(t0[j]), rate_hz, x[j], seq=seq[j])
 
     def _maybe_trim(self, st: _BusState) -> None:
-        """Trim now and then (every 32 blocks), not on every block: trimming walks the chunk list."""
-        if len(st.chunks) % 32 == 0:
+        """Trim now and then (every 8 blocks), not on every block: trimming consolidates the GPS
+        fixes. (Every 32 blocks kept up to 32 s more than needed: a third more at ≈ 80 s kept.)"""
+        if len(st.chunks) % 8 == 0:
             self._trim(st)
 
     def _trim(self, st: _BusState) -> None:
@@ -427,6 +468,11 @@ class Windowing:
         # are still to come, and trimming by acceleration time alone would lose their samples.
         # Bounded: never more than MAX_GPS_WAIT_S behind the acceleration (a bus whose GPS is dead).
         horizon = min(st.processed_until_s, max(st.gps_until_s, st.processed_until_s - MAX_GPS_WAIT_S)) - self.retain_s
+        # A bus's crossings come in time order (the matcher's chainage is monotone): no future
+        # crossing enters before the newest exit seen (less a slack for the boundary timing), so
+        # its record (from LEAD_MAX_S before its entry) starts after that. retain_s is only the
+        # bound for a bus without crossings (standing, off the network, a matcher far behind).
+        horizon = max(horizon, st.exits_until_s - ORDER_SLACK_S - LEAD_MAX_S)
         if st.crossings:  # a pending crossing keeps its lead-in too (the reconstruction's record)
             horizon = min(horizon, min(c.t_enter_s for c in st.crossings) - LEAD_MAX_S)
         k = bisect.bisect_right(st.chunk_end, horizon)
@@ -571,12 +617,12 @@ class Windowing:
         chunks (no gap, no rate change) that covers [ta, tb]; (t0, dt, samples), or None."""
         i = bisect.bisect_right(st.chunk_end, ta - lead_s)
         j = bisect.bisect_left(st.chunk_t0, tb + trail_s)
-        chunks = [c for c in st.chunks[i:j] if c.raw.size]
+        chunks = [c for c in st.chunks[i:j] if c.size]
         if not chunks:
             return None
         t0s = np.array([c.t0 for c in chunks])
         dts = np.array([c.dt for c in chunks])
-        ends = t0s + dts * np.array([c.raw.size for c in chunks])
+        ends = t0s + dts * np.array([c.size for c in chunks])
         # a new run where a chunk does not follow on from the previous one
         cut = np.flatnonzero((np.abs(t0s[1:] - ends[:-1]) > 0.5 * dts[1:]) | (dts[1:] != dts[:-1])) + 1
         starts, stops = np.concatenate(([0], cut)), np.concatenate((cut, [len(chunks)]))

@@ -1,5 +1,5 @@
 """bench/bench_windowing_memory.py: runs, and the windowing's memory per bus at plateau is its raw
-record plus a small overhead (issue 13) — not per-sample prefix sums, which were 8× the raw record."""
+record plus a small overhead (issue 13) — not per-sample prefix sums, which were 16× the (int16) raw record."""
 
 from __future__ import annotations
 
@@ -19,7 +19,7 @@ def test_memory_per_bus_at_plateau_is_the_raw_record_plus_little(tmp_path: Path)
     assert p.returncode == 0, p.stdout[-3000:] + p.stderr[-3000:]
     r = json.loads(out.read_text())
     assert r["chunks_per_bus"] >= 30                        # past the retention window: a plateau
-    raw_mb = r["chunks_per_bus"] * r["rate_hz"] * 4 / 1e6   # float32 raw samples of the kept chunks
-    # measured 1.3× (chunk objects, states, time lists, GPS; 1.1× with 200 buses); float64
-    # per-sample prefix sums made it ≈ 9×
-    assert raw_mb <= r["traced_mb_per_bus"] <= 1.6 * raw_mb, (r, raw_mb)
+    raw_mb = r["chunks_per_bus"] * r["rate_hz"] * 2 / 1e6   # int16 raw samples of the kept chunks
+    # measured 1.5× (chunk objects, states, time lists, GPS; 1.3× with 200 buses); float64
+    # per-sample prefix sums made it ≈ 18×, float32 raw samples 2×
+    assert raw_mb <= r["traced_mb_per_bus"] <= 1.8 * raw_mb, (r, raw_mb)

@@ -377,3 +377,64 @@ def signal_lowpass(x, fs):
     from scipy import signal
     sos = signal.butter(4, 40.0, fs=fs, output="sos")
     return signal.sosfilt(sos, x)
+
+
+def test_int16_codes_decode_within_half_a_step_of_the_samples():
+    """The raw record is kept as int16 codes with a per-block offset and step: every sample decodes
+    to within step / 2 (step = the block's range / 65534) — at any level (a sensor offset, gravity
+    not removed) and spread — and a constant block decodes exactly."""
+    from busride.pipeline.passes.windowing import QMAX, quantise
+    rng = np.random.default_rng(3)
+    x = np.stack([rng.normal(0.0, 0.5, 750), 9.80665 + rng.normal(0.0, 0.05, 750),
+                  np.r_[rng.normal(0.0, 0.2, 749), 40.0], np.full(750, -1.25)])
+    codes, offset, step = quantise(x)
+    assert codes.dtype == np.int16 and np.abs(codes).max() == QMAX
+    assert step == pytest.approx((x.max(axis=1) - x.min(axis=1)) / (2 * QMAX), rel=1e-12)
+    err = np.abs(offset[:, None] + step[:, None] * codes - x)
+    assert np.all(err <= 0.5 * step[:, None] * (1 + 1e-9) + 1e-15)
+    assert step[3] == 0.0 and np.all(offset[3] + step[3] * codes[3] == x[3])
+    # a uniform rounding error: RMS step/√12 (the quantisation noise the accuracy tests see)
+    assert np.sqrt(np.mean(err[0] ** 2)) == pytest.approx(step[0] / math.sqrt(12), rel=0.1)
+
+
+def test_a_moving_bus_keeps_only_the_records_its_next_crossings_can_need():
+    """Crossings come in time order per bus: behind the newest exit seen (less ORDER_SLACK_S) only
+    the LEAD_MAX_S lead-in of the next pass can still be needed. Handed over as a live matcher does
+    (a few seconds after each exit), the passes equal those of a windowing that was told every
+    crossing in advance (so kept everything), and far fewer blocks are kept than retain_s."""
+    from busride.pipeline.passes.windowing import LEAD_MAX_S, ORDER_SLACK_S
+    fs, dur = 100.0, 400
+    run = make_run(duration_s=dur, fs=fs, seed=9)
+    cs = _crossings("b", run.t_accel[0], 38)
+
+    def go(live: bool):
+        w = Windowing(retain_s=300.0)
+        out, sent, kept = [], 0, []
+        if not live:
+            out += w.add_crossings(cs)
+        n = int(fs)
+        for k in range(dur):
+            w.add_accel("b", float(run.t_accel[k * n]), fs, run.accel[k * n:(k + 1) * n], seq=k + 1)
+            now = float(run.t_accel[k * n]) + 1.0
+            w.add_gps("b", run.t_gps[(run.t_gps < now) & (run.t_gps >= now - 1.0)],
+                      run.speed[(run.t_gps < now) & (run.t_gps >= now - 1.0)], 1.0)
+            if live:
+                ready = [c for c in cs[sent:] if c.t_exit_s + 7.0 <= now]   # the matcher's decision lag
+                sent += len(ready)
+                out += w.add_crossings(ready)
+            out += w.poll()
+            kept.append(w.retained_chunks("b"))
+        out += w.flush()
+        return sorted((p.segment_id, p.bri_m_s2, p.vdv_m_s175, p.iri_reconstruction_m_per_km) for p in out), kept, w
+
+    live, kept, w = go(True)
+    ahead, _, _ = go(False)
+    assert len(live) == 38 and all(math.isfinite(p[3]) for p in live)
+    assert live == ahead
+    assert w.stats["crossings_out_of_order"] == 0
+    # newest exit ≈ 7–8 s behind; + slack + lead-in + up to 8 blocks between trims
+    assert max(kept[200:]) <= 8 + ORDER_SLACK_S + LEAD_MAX_S + 8 + 2, max(kept[200:])
+    # a crossing that enters before an exit already seen is counted (its record may be gone)
+    late = Crossing("b", "old", cs[3].t_enter_s, cs[3].t_exit_s, 0.1, 0.1, 10.0, 10, 1.0, True)
+    w.add_crossings([late])
+    assert w.stats["crossings_out_of_order"] == 1
