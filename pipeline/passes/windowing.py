@@ -482,10 +482,12 @@ class Windowing:
             del st.chunk_end[:k]
         if st.gps_t:
             self._gps(st)  # consolidates
-            t = st.gps_t[0]
-            keep = t >= horizon - 10.0
+            # fixes from 10 s before the horizon, and the two fixes before those: a record's speed is
+            # interpolated between the fixes around its start, and a fix without a speed takes it
+            # from its neighbours — a bus that stood (no fixes for a while) still has them
+            start = max(0, int(np.searchsorted(st.gps_t[0], horizon - 10.0, side="left")) - 2)
             for lst in (st.gps_t, st.gps_v, st.gps_h, st.gps_lat, st.gps_lon):
-                lst[0] = lst[0][keep]
+                lst[0] = lst[0][start:]
 
     @staticmethod
     def _gps(st: _BusState) -> tuple[np.ndarray, ...]:

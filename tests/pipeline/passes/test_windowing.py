@@ -404,8 +404,11 @@ def test_a_moving_bus_keeps_only_the_records_its_next_crossings_can_need():
     crossing in advance (so kept everything), and far fewer blocks are kept than retain_s."""
     from busride.pipeline.passes.windowing import LEAD_MAX_S, ORDER_SLACK_S
     fs, dur = 100.0, 400
-    run = make_run(duration_s=dur, fs=fs, seed=9)
+    run = make_run(duration_s=dur, fs=fs, seed=9, stop_at_s=(170.0, 200.0))
     cs = _crossings("b", run.t_accel[0], 38)
+    # no GPS fixes for 45 s before one entry (a bus stopping, standing: its edge sends none): the record's
+    # speed still comes from the fixes around its start, so those must survive the trimming
+    quiet = (run.t_gps >= cs[20].t_enter_s - 50.0) & (run.t_gps < cs[20].t_enter_s - 5.0)
 
     def go(live: bool):
         w = Windowing(retain_s=300.0)
@@ -416,8 +419,8 @@ def test_a_moving_bus_keeps_only_the_records_its_next_crossings_can_need():
         for k in range(dur):
             w.add_accel("b", float(run.t_accel[k * n]), fs, run.accel[k * n:(k + 1) * n], seq=k + 1)
             now = float(run.t_accel[k * n]) + 1.0
-            w.add_gps("b", run.t_gps[(run.t_gps < now) & (run.t_gps >= now - 1.0)],
-                      run.speed[(run.t_gps < now) & (run.t_gps >= now - 1.0)], 1.0)
+            sel = (run.t_gps < now) & (run.t_gps >= now - 1.0) & ~quiet
+            w.add_gps("b", run.t_gps[sel], run.speed[sel], 1.0)
             if live:
                 ready = [c for c in cs[sent:] if c.t_exit_s + 7.0 <= now]   # the matcher's decision lag
                 sent += len(ready)
@@ -433,7 +436,7 @@ def test_a_moving_bus_keeps_only_the_records_its_next_crossings_can_need():
     assert live == ahead
     assert w.stats["crossings_out_of_order"] == 0
     # newest exit ≈ 7–8 s behind; + slack + lead-in + up to 8 blocks between trims
-    assert max(kept[200:]) <= 8 + ORDER_SLACK_S + LEAD_MAX_S + 8 + 2, max(kept[200:])
+    assert max(kept[250:]) <= 8 + ORDER_SLACK_S + LEAD_MAX_S + 8 + 2, max(kept[250:])   # after the quiet GPS: crossings waited for it
     # a crossing that enters before an exit already seen is counted (its record may be gone)
     late = Crossing("b", "old", cs[3].t_enter_s, cs[3].t_exit_s, 0.1, 0.1, 10.0, 10, 1.0, True)
     w.add_crossings([late])
