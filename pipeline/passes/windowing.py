@@ -16,19 +16,23 @@ State machine of one bus (event time throughout; arrival order does not matter):
                  │ settling seconds at its start (continuing across blocks) and the W_k state at
                  │ its start. Any span [ta, tb] is P(tb) − P(ta): O(log chunks) lookup; inside the
                  │ chunk, P(t) re-weights its raw samples before t from that state. Trimmed behind
-                 │ min(oldest pending crossing, min(processed_until, newest GPS fix) − retain_s):
-                 │ the crossings come from GPS, so data is kept while GPS lags (≤ 1 h).
+                 │ min(oldest pending crossing − LEAD_MAX_S, max(min(processed_until, newest GPS
+                 │ fix) − retain_s, newest exit seen − ORDER_SLACK_S − LEAD_MAX_S)): the crossings
+                 │ come from GPS, so data is kept while GPS lags (≤ 1 h); a bus's crossings come in
+                 │ time order, so behind its newest exit only the next pass's lead-in is needed.
                  ▼
            crossings (from the matcher) wait until processed_until ≥ t_exit + the trailing margin
                  (≈ 20 m of travel, ≤ TRAIL_MAX_S), then become a Pass.
 
-Every chunk also keeps its block's *raw* samples (gravity removed, not weighted, float32): the
-profile-reconstruction estimator deconvolves them (`pipeline.science.estimators`). They live and
-die with the chunk (same trimming), plus LEAD_MAX_S before the oldest pending crossing so a pass
-has its ≈ 30 m lead-in (a bus that waited at a stop or a light just before the segment too). Memory
-per bus at 750 Hz: the raw samples, 4 B each (3 kB/s), plus ≈ 0.5 kB per chunk; no per-sample prefix
-sums (they were 32 B per sample, 96 % of it: issue 13). With the default retain_s = 300 s ≈ 1.1 MB
-per bus (bench/bench_windowing_memory.py), more while GPS lags (≤ MAX_GPS_WAIT_S). docs/map.md.
+Every chunk also keeps its block's *raw* samples (gravity removed, not weighted) as int16 codes with
+the block's offset and step (`quantise`: error ≤ range / 131068): the profile-reconstruction
+estimator deconvolves them (`pipeline.science.estimators`). They live and die with the chunk (same
+trimming), plus LEAD_MAX_S before the oldest pending crossing so a pass has its ≈ 30 m lead-in (a bus
+that waited at a stop or a light just before the segment too). Memory per bus at 750 Hz: the raw
+samples, 2 B each (1.5 kB/s), plus ≈ 0.5 kB per chunk; no per-sample prefix sums (they were 32 B per
+sample: issue 13). A moving bus keeps ≈ 75–90 s (its newest exit is seconds old): ≈ 0.16 MB; a bus
+without crossings keeps retain_s = 300 s: ≈ 0.62 MB (bench/bench_windowing_memory.py), more while
+GPS lags (≤ MAX_GPS_WAIT_S). docs/map.md.
 
 Blocks that arrive after their place was processed (later than lateness_s) are counted in
 ``stats["late_dropped"]`` and logged, never silently merged in a way that would change passes
