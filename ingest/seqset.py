@@ -41,6 +41,10 @@ class SeqSet:
 
     def add(self, seq: int) -> bool:
         """Add one seq; returns False when it was already present."""
+        hi = self._hi
+        if hi and seq == hi[-1] + 1:   # in-order traffic: extend the last range (no bisect, no slicing)
+            hi[-1] = seq
+            return True
         if seq in self:
             return False
         self.add_range(seq, seq)

@@ -408,7 +408,10 @@ class IngestService:
             self.counters["duplicate"] += 1
             self._pending[(d.fleet, d.bus, d.epoch)].setdefault(d.stream, SeqSet()).add(d.seq)  # our ack was lost or late: confirm again
             return "duplicate"
-        pend = self._pending[(d.fleet, d.bus, d.epoch)].setdefault(d.stream, SeqSet())
+        pends = self._pending[(d.fleet, d.bus, d.epoch)]
+        pend = pends.get(d.stream)
+        if pend is None:   # (not setdefault: that would build a SeqSet per message)
+            pend = pends[d.stream] = SeqSet()
         schema_name, schema_enc, schema_data = wire.schema_for(d.stream)
         meta = {"fleet": d.fleet, "bus": d.bus, "stream": d.stream, "wire": "v1"}
         if d.epoch:
