@@ -47,15 +47,61 @@ def main() -> int:
     ap.add_argument("--no-fastmm", action="store_true", help="skip the fastmm comparison")
     ap.add_argument("--fleets", type=int, nargs="+", default=[1, 100, 1000], help="fleet sizes (default 1 100 1000)")
     ap.add_argument("--json", help="also write points/s and on-route per fleet size to this JSON file")
+    ap.add_argument("--latency", action="store_true", help="instead: segment exit -> crossing emitted, in trace time, "
+                    "on bench_fleet's traffic (Singapore extract, a 20 s stop every 600 m)")
+    ap.add_argument("--latency-buses", type=int, default=120, help="buses of the latency run (default 120)")
+    ap.add_argument("--kernel", choices=["numba", "numpy"], help="matcher kernels (default: the matcher's default)")
     a = ap.parse_args()
     out: dict = {"machine": {"cores": os.cpu_count(), "load_avg_at_start": os.getloadavg()}, "busride": {}, "fastmm": {},
                  "ratio_busride_over_fastmm": {}}
     try:
-        return _run(a, out)
+        return _latency(a, out) if a.latency else _run(a, out)
     finally:
         if a.json:
             out["machine"]["load_avg_at_end"] = os.getloadavg()
             Path(a.json).write_text(json.dumps(out, indent=1))
+
+
+def _latency(a, out: dict) -> int:
+    """Exit -> emitted latency of the matcher alone, in trace time (no machine load in it): every
+    bus of bench_fleet's traffic pushed fix by fix with speed and hdop, as the pipeline stage does;
+    latency = time of the fix whose push returned the crossing - the crossing's exit time."""
+    import fleet_traffic as ft  # bench/ is on sys.path when run as a script
+
+    net = ft.load_network()
+    traces = ft.make_traces(net)
+    n, secs = a.latency_buses, a.seconds
+    rng = np.random.default_rng(1)
+    trace_of = np.arange(n) % len(traces)
+    phase = np.array([rng.integers(0, max(1, len(traces[k]) - secs - 2)) for k in trace_of])
+    ids = [ft.bus_id(b) for b in range(n)]
+    kw = {} if a.kernel is None else {"kernel": a.kernel}
+    m = FleetMatcher(net, **kw)
+    lat_s, crossings, complete = [], 0, 0
+    c = time.process_time()
+    for k in range(secs):
+        i = np.minimum(phase + k, [len(traces[j]) - 1 for j in trace_of])
+        la = np.array([traces[j].lat[ii] for j, ii in zip(trace_of, i)])
+        lo = np.array([traces[j].lon[ii] for j, ii in zip(trace_of, i)])
+        sp = np.array([traces[j].speed[ii] for j, ii in zip(trace_of, i)])
+        for cr in m.push(ids, np.full(n, float(k)), la, lo, speed=sp, hdop=np.full(n, 0.9)):
+            crossings += 1
+            complete += cr.complete
+            if k >= 60 and cr.complete:  # past the warm-up (lag + first stops), passes the map would show
+                lat_s.append(k - cr.t_exit_s)
+    cel = time.process_time() - c
+    q = np.asarray(lat_s)
+    res = {"buses": n, "seconds": secs, "crossings": crossings, "complete": complete, "measured": len(q),
+           "cpu_s": cel, "kernel": getattr(m, "kernel", "numpy")}
+    for p in (50, 90, 95, 99):
+        res[f"p{p}_s"] = float(np.percentile(q, p)) if len(q) else None
+    res["max_s"] = float(q.max()) if len(q) else None
+    res["over_5_s"] = int((q > 5.0).sum())
+    res["over_10_s"] = int((q > 10.0).sum())
+    out["latency"] = res
+    print("matcher exit -> emitted latency (trace time): " + ", ".join(f"{k} {v:.2f}" if isinstance(v, float) else f"{k} {v}"
+                                                                      for k, v in res.items()))
+    return 0
 
 
 def _run(a, out: dict) -> int:

@@ -11,6 +11,12 @@ linear interpolation between the straddling fixes is used instead (standstill-aw
 a stop is never smeared across the boundary). Uncertainty: σ_t = (σ_gps/√n)/v for the line,
 σ_t = max(Δt/√12, σ_gps/v) (≤ Δt) for the interpolation.
 
+A bus standing just past a junction node whose branch the matcher cannot tell yet
+(`standing_at_node`): every branch starts at the node, so the boundary at the node — the exit of
+the segment before the fork — is crossed at the same chainage on all of them; it is timed at once
+(the held fix at the node's chainage plus the best branch's offset), and the record after it waits
+with no segment (``seg = -1``) until the decided position names the branch.
+
 A bus the matcher reports standing (`standing`: it decided the bus's stop while the bus is still
 there) will next get a position at the same chainage, so every window still waiting for positions
 after a boundary will hold a standstill and be timed by the interpolation: such a boundary is
@@ -139,6 +145,7 @@ class CrossingTracker:
         self.state = TrackerState.empty(64)
         self.chains: dict[int, list[_Rec]] = {}
         self.bus_names: list[str] = []
+        self.fork: dict[int, tuple[int, float, float]] = {}  # slot -> (node, time, s) of a boundary timed at a fork
 
     @property
     def cap(self) -> int:
@@ -157,11 +164,17 @@ class CrossingTracker:
         out: list[Crossing] = []
         if len(slot) == 0:
             return out
+        forked = np.zeros(len(slot), bool)
+        if self.fork:  # buses waiting past a fork for the branch (few): one by one, before the rest
+            for i in np.nonzero(np.isin(slot, list(self.fork)))[0]:
+                if not start[i]:
+                    forked[i] = True
+                    out += self._fork_resolve(int(slot[i]), float(t[i]), int(sec[i]), float(off[i]))
         # new runs: close what was open, open at this fix
-        for i in np.nonzero(start | ~self.state.active[slot])[0]:
+        for i in np.nonzero((start | ~self.state.active[slot]) & ~forked)[0]:
             out += self._end_run(int(slot[i]))
             self._begin_run(int(slot[i]), float(t[i]), int(sec[i]), float(off[i]))
-        cont = self.state.last_t[slot] < t  # (a run begun just now has last_t == t)
+        cont = (self.state.last_t[slot] < t) & ~forked  # (a run begun just now has last_t == t)
         b = slot[cont]
         ns, no, nt = sec[cont], off[cont], t[cont]
         same = self.state.sec[b] == ns
@@ -285,6 +298,59 @@ class CrossingTracker:
         r.n, r.sum_d2 = int(self.state.open_n[b]), float(self.state.open_d2[b])
         self.state.open_n[b], self.state.open_d2[b] = 0, 0.0
 
+    # ---- a stop just past a fork ----------------------------------------------------------------------
+    def standing_at_node(self, b: int, node: int, t: float, ds: float) -> list[Crossing]:
+        """Bus slot ``b`` stands just past junction ``node`` (its last position is on a section
+        ending there), first past it at ``t``, ``ds`` m beyond it on the best branch: time the
+        boundaries up to the node now (see module doc); the branch comes with a later position."""
+        st, seg = self.state, self.seg
+        ps = int(st.sec[b])
+        if not st.active[b] or b in self.fork or ps < 0 or seg.sec_end[ps] != node or t <= st.last_t[b]:
+            return []
+        po, s0 = float(st.off[b]), float(st.s[b])
+        idx = int(st.count[b])
+        ch = self.chains[b]
+        self._close_counts(b)
+        entered = [(int(seg.sec_seg0[ps] + k), seg.bin_edge(ps, k) - po)
+                   for k in range(int(seg.cur_k(ps, po)) + 1, int(seg.sec_nbins[ps]))]
+        entered.append((-1, float(seg.sec_length[ps]) - po))  # the node; the next segment is the branch's
+        for sg, d in entered:
+            bd = _Boundary(s0 + d, idx)
+            ch[-1].exit = bd
+            ch[-1].complete_out = True
+            ch[-1].s_out = s0 + d
+            ch.append(_Rec(sg, bd, True, s0 + d))
+        s_node = s0 + float(seg.sec_length[ps]) - po
+        st.s[b] = s_node + max(ds, 0.0)
+        st.off[b] = float(seg.sec_length[ps])
+        self._push_one(b, t)  # the best branch's position: the one the boundary is timed with
+        self.fork[b] = (node, t, s_node)
+        return self._resolve(np.array([b]), standing=True)
+
+    def _fork_resolve(self, b: int, t: float, ns: int, no: float) -> list[Crossing]:
+        """The next decided position of a bus waiting past a fork. On the section before the node
+        (decided to stand at its end, the same place): nothing changes. Reached from the node: the
+        waiting record gets the first section out of the node, and the position goes on as any
+        other from the node (a position at or before the one the node was timed with replaces
+        it in the ring). Not reachable: the run ends (the passes up to the node stand), a new one
+        starts here."""
+        st, seg = self.state, self.seg
+        node, t_node, s_node = self.fork[b]
+        if ns == st.sec[b]:
+            return []
+        secs = [] if seg.sec_start[ns] == node else self.graph.path_sections(node, int(seg.sec_start[ns]))
+        if secs is None:
+            out = self._end_run(b)
+            self._begin_run(b, t, ns, no)
+            return out
+        del self.fork[b]
+        first = secs[0] if secs else ns
+        self.chains[b][-1].seg = int(seg.sec_seg0[first])
+        if t <= t_node:
+            st.count[b] -= 1
+        st.sec[b], st.off[b], st.s[b], st.cur_seg[b] = first, 0.0, s_node, int(seg.sec_seg0[first])
+        return self._event(b, t, ns, no, first == ns)
+
     # ---- boundary times -------------------------------------------------------------------------
     def standing(self, b: int) -> list[Crossing]:
         """Bus slot ``b`` stands at its last position (see module doc): time its boundaries now."""
@@ -369,7 +435,9 @@ class CrossingTracker:
         if not self.state.active[b]:
             return []
         ch = self.chains.get(b, [])
-        if ch:
+        if self.fork.pop(b, None) is not None:
+            ch.pop()  # the record after a fork whose branch never came: its entry is the last boundary
+        elif ch:
             self._close_counts(b)
             r = ch[-1]
             r.exit = float(self.state.last_t[b])

@@ -41,9 +41,10 @@ from dataclasses import dataclass
 import numpy as np
 from numpy.typing import ArrayLike
 
+from busride.pipeline.matching import kernels as _kernels
 from busride.pipeline.matching.cache import shared as _shared
 from busride.pipeline.matching.candidates import CandidateIndex
-from busride.pipeline.matching.crossings import Crossing, CrossingTracker
+from busride.pipeline.matching.crossings import RELABEL_M, Crossing, CrossingTracker
 from busride.pipeline.matching.graph import SectionGraph
 from busride.pipeline.matching.state import MatcherState
 from busride.pipeline.network.model import Network
@@ -73,6 +74,7 @@ class MatchConfig:
     hold_same_place_m: float = 20.0  # … elsewhere = farther than this along the road (a section end = the next one's start)
     max_outliers: int = 4
     graph_radius_m: float = 1000.0
+    kernel: str = "numba"           # "numba": compiled kernels (kernels.py); "numpy": the reference path, same results
 
 
 @dataclass
@@ -136,6 +138,11 @@ class FleetMatcher:
         self.index: CandidateIndex = _shared(seg, "cand", lambda: CandidateIndex(seg))
         self.graph: SectionGraph = _shared(seg, f"graph{radius}", lambda: SectionGraph(seg, radius))
         self.tracker = CrossingTracker(self.seg, self.graph, self.cfg.sigma_m)
+        if self.cfg.kernel not in ("numba", "numpy"):
+            raise ValueError(f"matcher kernel must be 'numba' or 'numpy', not {self.cfg.kernel!r}")
+        # the compiled kernels when numba is there (a pinned dependency); the NumPy path otherwise
+        self.kernel = "numba" if self.cfg.kernel == "numba" and _kernels.available() else "numpy"
+        self._nb = _kernels.load() if self.kernel == "numba" else None
         self.route_aware = route_aware
         self.keep_matched = keep_matched
         self._matched: list[tuple[np.ndarray, ...]] = []
@@ -343,10 +350,11 @@ class FleetMatcher:
         st.last_t[bs] = ts
         st.last_xy[bs] = fx.xy[stand]
         if self.cfg.hold_decide_s > 0:
-            due = (ts - st.r_t[bs, ps] >= self.cfg.hold_decide_s) & ~st.r_early[bs, ps] & (st.ndec[bs] < st.nstep[bs])
-            due[due] = self._decisive(bs[due], ps[due])
-            for s in bs[due].tolist():
-                out += self._decide_standing(s)
+            due = ((ts - st.r_t[bs, ps] >= self.cfg.hold_decide_s) & ~st.r_early[bs, ps] & ~st.r_fork[bs, ps]
+                   & (st.ndec[bs] < st.nstep[bs]))
+            decisive = self._decisive(bs[due], ps[due])
+            for s, p, d in zip(bs[due].tolist(), ps[due].tolist(), decisive.tolist()):
+                out += self._decide_standing(s) if d else self._decide_fork(s, p)
         return fx.take(~stand)
 
     def _decisive(self, b: np.ndarray, p: np.ndarray) -> np.ndarray:
@@ -397,6 +405,67 @@ class FleetMatcher:
         st.r_j[s, p] = cols[0]
         st.tail_p[s] = p
         return out + self.tracker.standing(s)
+
+    def _decide_fork(self, s: int, p: int) -> list[Crossing]:
+        """Bus ``s`` has stood ``hold_decide_s`` near a junction node and its candidates are
+        ambiguous between the branches out of that node (not decisive): decide what every branch
+        agrees on. The candidates still in play (within ``hold_decide_margin`` of the best) are
+        backtracked; their paths share a prefix and then part. If every position after the prefix,
+        on every path, lies past the end node of the prefix's last section (on another section,
+        reached through that node, or at that section's end within ``hold_same_place_m``, the same
+        place), the prefix is decided now and the tracker times the boundary at the node
+        (`CrossingTracker.standing_at_node`) by the best path: the segment before the fork is
+        passed on every branch. The rest waits for the fixes after the stop, which choose the
+        branch. Tried once per held step: a held step's scores do not change while the bus stands."""
+        cfg, seg, st, H = self.cfg, self.seg, self.state, self.H
+        st.r_fork[s, p] = True
+        n, first = int(st.nstep[s]), int(st.ndec[s])
+        comp = np.nonzero(st.score[s] > -cfg.hold_decide_margin)[0]
+        npend = n - first
+        cols = np.empty((len(comp), npend), np.int64)  # cols[h, i]: path h's column at step first + i
+        j = comp
+        for i in range(npend - 1, -1, -1):
+            cols[:, i] = j
+            if i > 0:
+                j = st.r_bp[s, (first + i) % H, j]
+        agree = (cols == cols[:1]).all(axis=0)
+        if agree.all():
+            return []
+        k = int(np.argmin(agree))  # the first step where the paths part
+        out: list[Crossing] = []
+        for q in range(k):  # the steps every path agrees on: decided now
+            out += self._emit(np.array([s]), np.array([(first + q) % H]), np.array([cols[0, q]]))
+        tr = self.tracker.state
+        if k > 0:
+            ps = int(st.r_sec[s, (first + k - 1) % H, cols[0, k - 1]])
+        else:  # they part at the first undecided step: they must come from the decided one before it
+            if first == 0 or not tr.active[s]:
+                return out
+            jp = st.r_bp[s, first % H, cols[:, 0]]
+            ps = int(tr.sec[s])
+            sib = (seg.sec_start[st.r_sec[s, (first - 1) % H, jp]] == seg.sec_start[ps]) & (tr.off[s] < RELABEL_M)
+            if not ((st.r_sec[s, (first - 1) % H, jp] == ps) | sib).all():
+                return out
+        steps = (first + np.arange(k, npend)) % H
+        sec = st.r_sec[s, steps[None, :], cols[:, k:]]
+        off = st.r_off[s, steps[None, :], cols[:, k:]]
+        node = int(seg.sec_end[ps])
+        at_end = (sec == ps) & (off >= seg.sec_length[ps] - cfg.hold_same_place_m)
+        if seg.sec_start[ps] != node and ((sec != ps) & (sec != seg.sec_reverse[ps]) | at_end).all():
+            # the node's time on the best path: its first position past the node (or at it)
+            h = int(np.nonzero(comp == np.argmax(st.score[s]))[0][0])
+            past = np.nonzero(sec[h] != ps)[0]
+            i = int(past[0]) if len(past) else 0
+            ds = 0.0
+            if len(past):
+                start = int(seg.sec_start[sec[h, i]])
+                ds = float(off[h, i]) + (0.0 if start == node else float(self.graph.lookup(np.array([node]), np.array([start]))[0]))
+            return out + self.tracker.standing_at_node(s, node, float(st.r_t[s, steps[i]]), ds)
+        if k == npend - 1 and tr.active[s]:
+            # the paths part only at the held step: whichever it is, the tracker's next position is
+            # the standstill's, so the boundaries it already passed are timed as at any stop
+            out += self.tracker.standing(s)
+        return out
 
     def _emit_tails(self, b: np.ndarray) -> list[Crossing]:
         """Buses ``b`` left an early-decided standstill (or their run ends): hand on its last fix."""
@@ -466,6 +535,16 @@ class FleetMatcher:
         pen = np.where(use_twin, cfg.uturn_penalty_m, 0.0)
         return np.where(feasible, -(np.abs(d - fx.dgc[:, None, None]) + pen) / cfg.beta_m, -np.inf)
 
+    def _viterbi_nb(self, fx: _Fixes, prev: np.ndarray, loge: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """`_transition` + the max over the previous step, as one compiled pass (kernels.py)."""
+        cfg, seg, st, g = self.cfg, self.seg, self.state, self.graph
+        b = fx.slot
+        return self._nb.viterbi_step(
+            st.score[b], st.r_sec[b, prev], st.r_off[b, prev], np.isfinite(st.r_dist[b, prev]), fx.sec, fx.off,
+            np.isfinite(fx.dist), fx.dt, fx.dgc, loge, seg.sec_length, seg.sec_start, seg.sec_end, seg.sec_reverse,
+            g.keys, g.dist, g.n_nodes, float(cfg.back_tol_m), float(cfg.uturn_penalty_m), float(cfg.vmax_mps),
+            float(cfg.beta_m))
+
     def _viterbi(self, fx: _Fixes, loge: np.ndarray, out: list[Crossing]) -> tuple[np.ndarray, np.ndarray]:
         """The Viterbi update: new scores (n, C) and back-pointers (n, C) for every bus. A bus
         that starts a run scores its emission alone (back-pointer -1); a moving bus whose every
@@ -477,12 +556,15 @@ class FleetMatcher:
         bp = np.tile(np.arange(self.C), (len(b), 1))
         if mv.any():
             bm = b[mv]
-            logt = self._transition(fx.take(mv), (st.nstep[bm] - 1) % self.H)
-            tot = st.score[bm][:, :, None] + logt
-            j = np.argmax(tot, axis=1)
-            best = np.take_along_axis(tot, j[:, None, :], 1)[:, 0, :]
-            new_score[mv] = best + loge[mv]
-            bp[mv] = j
+            if self._nb is not None:
+                new_score[mv], bp[mv] = self._viterbi_nb(fx.take(mv), (st.nstep[bm] - 1) % self.H, loge[mv])
+            else:
+                logt = self._transition(fx.take(mv), (st.nstep[bm] - 1) % self.H)
+                tot = st.score[bm][:, :, None] + logt
+                j = np.argmax(tot, axis=1)
+                best = np.take_along_axis(tot, j[:, None, :], 1)[:, 0, :]
+                new_score[mv] = best + loge[mv]
+                bp[mv] = j
             dead = ~np.isfinite(new_score[mv]).any(axis=1)
             if dead.any():  # no feasible transition: end the run, start a new one here
                 self.stats["dead_ends"] += int(dead.sum())
@@ -511,6 +593,7 @@ class FleetMatcher:
         st.r_t2[b, pos] = fx.t
         st.r_nh[b, pos] = 0
         st.r_early[b, pos] = False
+        st.r_fork[b, pos] = False
         st.nstep[b] += 1
         st.has_last[b] = True
         st.last_t[b] = fx.t

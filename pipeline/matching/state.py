@@ -36,6 +36,7 @@ class MatcherState:
     r_nh: np.ndarray      # (B, H) int64       fixes the step absorbed in a standstill
     r_early: np.ndarray   # (B, H) bool        the step was decided early, while the bus stood (hold_decide_s)
     r_j: np.ndarray       # (B, H) int64       … the candidate column it was decided on
+    r_fork: np.ndarray    # (B, H) bool        the held step was tried for a decision up to the junction before it (`_decide_fork`)
     tail_p: np.ndarray    # (B,) int64         ring position of an early-decided standstill whose last fix is still to be handed on, -1 none
     # the previous accepted fix
     has_last: np.ndarray  # (B,) bool
@@ -56,7 +57,8 @@ class MatcherState:
             r_sec=np.zeros((B, H, C), np.int64), r_off=np.zeros((B, H, C)), r_dist=np.full((B, H, C), np.inf),
             r_bp=np.zeros((B, H, C), np.int64), r_t=np.zeros((B, H)), r_xy=np.zeros((B, H, 2)),
             r_held=np.zeros((B, H), bool), r_t2=np.zeros((B, H)), r_nh=np.zeros((B, H), np.int64),
-            r_early=np.zeros((B, H), bool), r_j=np.zeros((B, H), np.int64), tail_p=np.full(B, -1, np.int64),
+            r_early=np.zeros((B, H), bool), r_j=np.zeros((B, H), np.int64),
+            r_fork=np.zeros((B, H), bool), tail_p=np.full(B, -1, np.int64),
             has_last=np.zeros(B, bool), last_t=np.full(B, -np.inf), last_xy=np.zeros((B, 2)),
             w_xy=np.zeros((B, W, 2)), w_n=np.zeros(B, np.int64),
         )
