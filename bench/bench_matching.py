@@ -77,6 +77,20 @@ def _latency(a, out: dict) -> int:
     ids = [ft.bus_id(b) for b in range(n)]
     kw = {} if a.kernel is None else {"kernel": a.kernel}
     m = FleetMatcher(net, **kw)
+    # the truth of the same traces (fleet_traffic.make_traces is deterministic: same routes, stops, seeds)
+    from busride.pipeline.matching.synth import make_trace
+
+    truth = []
+    for rid in sorted(net.routes):
+        rp = route_path(net, rid)
+        stops = tuple((s, 20.0) for s in np.arange(400.0, rp.length_m - 100.0, 600.0))
+        for seed in range(3):
+            tr = make_trace(net, rp, v_mps=9.0, stops=stops, seed=seed)
+            byseg: dict = {}
+            for sid, te, tx in tr.crossings:
+                byseg.setdefault(sid, []).append((te - tr.t_s[0], tx - tr.t_s[0]))
+            truth.append(byseg)
+    err_exit = []
     lat_s, crossings, complete = [], 0, 0
     c = time.process_time()
     for k in range(secs):
@@ -89,6 +103,11 @@ def _latency(a, out: dict) -> int:
             complete += cr.complete
             if k >= 60 and cr.complete:  # past the warm-up (lag + first stops), passes the map would show
                 lat_s.append(k - cr.t_exit_s)
+                b = int(cr.bus_id[1:])
+                tt = truth[trace_of[b]].get(cr.segment_id)
+                if tt:  # the truth pass nearest in time (a route may pass a segment twice)
+                    te, tx = min(tt, key=lambda p: abs(p[1] - (cr.t_exit_s + phase[b])))
+                    err_exit.append(cr.t_exit_s + phase[b] - tx)
     cel = time.process_time() - c
     q = np.asarray(lat_s)
     res = {"buses": n, "seconds": secs, "crossings": crossings, "complete": complete, "measured": len(q),
@@ -98,6 +117,9 @@ def _latency(a, out: dict) -> int:
     res["max_s"] = float(q.max()) if len(q) else None
     res["over_5_s"] = int((q > 5.0).sum())
     res["over_10_s"] = int((q > 10.0).sum())
+    e = np.abs(np.asarray(err_exit))
+    res["exit_error_vs_truth"] = {"n": len(e), "p50_s": float(np.median(e)), "p90_s": float(np.percentile(e, 90)),
+                                  "p99_s": float(np.percentile(e, 99)), "over_5_s": int((e > 5).sum())}
     out["latency"] = res
     print("matcher exit -> emitted latency (trace time): " + ", ".join(f"{k} {v:.2f}" if isinstance(v, float) else f"{k} {v}"
                                                                       for k, v in res.items()))

@@ -15,7 +15,6 @@ matching package stays cheap.
 from __future__ import annotations
 
 import math
-from types import ModuleType
 from typing import Any
 
 import numpy as np
@@ -31,7 +30,7 @@ def available() -> bool:
     return True
 
 
-def load() -> ModuleType | Any:
+def load() -> Any:
     """The compiled kernels (an object with `viterbi_step`, `refine_candidates`)."""
     global _NB
     if _NB is None:

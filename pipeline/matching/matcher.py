@@ -37,6 +37,7 @@ from __future__ import annotations
 
 from collections.abc import Hashable, Iterable
 from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
 from numpy.typing import ArrayLike
@@ -44,7 +45,7 @@ from numpy.typing import ArrayLike
 from busride.pipeline.matching import kernels as _kernels
 from busride.pipeline.matching.cache import shared as _shared
 from busride.pipeline.matching.candidates import CandidateIndex
-from busride.pipeline.matching.crossings import RELABEL_M, Crossing, CrossingTracker
+from busride.pipeline.matching.crossings import Crossing, CrossingTracker
 from busride.pipeline.matching.graph import SectionGraph
 from busride.pipeline.matching.state import MatcherState
 from busride.pipeline.network.model import Network
@@ -142,7 +143,7 @@ class FleetMatcher:
             raise ValueError(f"matcher kernel must be 'numba' or 'numpy', not {self.cfg.kernel!r}")
         # the compiled kernels when numba is there (a pinned dependency); the NumPy path otherwise
         self.kernel = "numba" if self.cfg.kernel == "numba" and _kernels.available() else "numpy"
-        self._nb = _kernels.load() if self.kernel == "numba" else None
+        self._nb: Any = _kernels.load() if self.kernel == "numba" else None
         self.route_aware = route_aware
         self.keep_matched = keep_matched
         self._matched: list[tuple[np.ndarray, ...]] = []
@@ -156,7 +157,7 @@ class FleetMatcher:
         self.state = MatcherState.empty(16, self.C, self.H, self.cfg.stand_window)
         self.tracker.ensure(16)
         self.stats = {"fixes": 0, "outliers": 0, "breaks": 0, "held": 0, "out_of_order": 0, "gaps": 0,
-                      "dead_ends": 0}
+                      "dead_ends": 0, "fork_decided": 0}
 
     # ---- state ---------------------------------------------------------------------------------
     @property
@@ -443,28 +444,27 @@ class FleetMatcher:
                 return out
             jp = st.r_bp[s, first % H, cols[:, 0]]
             ps = int(tr.sec[s])
-            sib = (seg.sec_start[st.r_sec[s, (first - 1) % H, jp]] == seg.sec_start[ps]) & (tr.off[s] < RELABEL_M)
-            if not ((st.r_sec[s, (first - 1) % H, jp] == ps) | sib).all():
+            if not (st.r_sec[s, (first - 1) % H, jp] == ps).all():
                 return out
         steps = (first + np.arange(k, npend)) % H
         sec = st.r_sec[s, steps[None, :], cols[:, k:]]
         off = st.r_off[s, steps[None, :], cols[:, k:]]
         node = int(seg.sec_end[ps])
+        beyond = (sec != ps) & (sec != seg.sec_reverse[ps])
         at_end = (sec == ps) & (off >= seg.sec_length[ps] - cfg.hold_same_place_m)
-        if seg.sec_start[ps] != node and ((sec != ps) & (sec != seg.sec_reverse[ps]) | at_end).all():
+        at_end[:, -1] = False  # where the bus stands, every path must be past the node: before it, the exit is at departure
+        if seg.sec_start[ps] != node and (beyond | at_end).all():
             # the node's time on the best path: its first position past the node (or at it)
             h = int(np.nonzero(comp == np.argmax(st.score[s]))[0][0])
-            past = np.nonzero(sec[h] != ps)[0]
-            i = int(past[0]) if len(past) else 0
-            ds = 0.0
-            if len(past):
-                start = int(seg.sec_start[sec[h, i]])
-                ds = float(off[h, i]) + (0.0 if start == node else float(self.graph.lookup(np.array([node]), np.array([start]))[0]))
-            return out + self.tracker.standing_at_node(s, node, float(st.r_t[s, steps[i]]), ds)
-        if k == npend - 1 and tr.active[s]:
-            # the paths part only at the held step: whichever it is, the tracker's next position is
-            # the standstill's, so the boundaries it already passed are timed as at any stop
-            out += self.tracker.standing(s)
+            i = int(np.nonzero(sec[h] != ps)[0][0])
+            if i != npend - 1 - k:
+                # the best path passes the node before the stop, at a moving fix: its time there
+                # needs the moving fixes after it (the line fit); they are not decided yet
+                return out
+            start = int(seg.sec_start[sec[h, i]])
+            ds = float(off[h, i]) + (0.0 if start == node else float(self.graph.lookup(np.array([node]), np.array([start]))[0]))
+            out += self.tracker.standing_at_node(s, node, float(st.r_t[s, steps[i]]), ds)
+            self.stats["fork_decided"] += s in self.tracker.fork
         return out
 
     def _emit_tails(self, b: np.ndarray) -> list[Crossing]:

@@ -282,3 +282,48 @@ def test_flush_all_equals_bus_by_bus():
         outs.append(m.flush() if together else [c for i in range(len(traces)) for c in m.flush(f"bus{i}")])
         assert m.flush() == []
     assert outs[0] == outs[1] and len(outs[0]) >= len(traces)
+
+
+def _fork_stops(rp, seg, past_m: float, spacing_m: float = 250.0) -> list[float]:
+    """Route chainages ``past_m`` beyond the junction nodes of the route where it could also take
+    another branch (two or more sections out of the node besides the way back), ≥ spacing apart."""
+    out, acc = [], 0.0
+    for (s0, a0, b0), (s1, a1, _) in zip(rp.legs[:-1], rp.legs[1:]):
+        acc += b0 - a0
+        node = seg.sec_end[s0]
+        if s1 == s0 or a1 != 0.0 or seg.sec_start[s1] != node:
+            continue
+        out_of_node = np.nonzero(seg.sec_start == node)[0]
+        if len(set(out_of_node.tolist()) - {int(seg.sec_reverse[s0])}) >= 2 and (not out or acc - out[-1] > spacing_m):
+            out.append(acc)
+    return [s + past_m for s in out if 200.0 < s < rp.length_m - 200.0]
+
+
+def test_stops_just_past_forks_give_the_same_passes_sooner():
+    """Buses standing 6 or 12 m past junctions with several branches are often ambiguous between
+    them while they stand (no heading), so their stops cannot be decided. What every branch agrees
+    on is decided after hold_decide_s (`_decide_fork`: the steps before the paths part; the
+    boundary at the node where the bus crossed it as it stopped): fewer passes come out more than
+    10 s after their exit, and they are the same passes with the same times as when the matcher
+    waits for each bus to move on (hold_decide_s = 0). Fixes with speed and hdop, as the pipeline
+    stage pushes them."""
+    net = singapore()
+    seg = net.segments()
+    res = {}
+    for hold in (3.0, 0.0):
+        got = []
+        for rid in ("315-1", "317-1"):
+            rp = path(rid)
+            for past in (6.0, 12.0):
+                stops = tuple((s, 40.0) for s in _fork_stops(rp, seg, past))
+                assert len(stops) >= 3
+                tr = make_trace(net, rp, sigma_m=5.0, stops=stops, seed=21)
+                m = FleetMatcher(net, hold_decide_s=hold)
+                bus = f"{rid}/{past}"
+                for k in range(len(tr.t_s)):
+                    got += [(c, float(tr.t_s[k])) for c in m.push(bus, tr.t_s[k], tr.lat[k], tr.lon[k],
+                                                                  speed=tr.speed[k], hdop=0.9)]
+        late = sum(at - c.t_exit_s > 10.0 for c, at in got)
+        res[hold] = (late, sorted((c.bus_id, c.segment_id, c.t_enter_s, c.t_exit_s, c.complete) for c, _ in got))
+    assert res[0.0][0] >= 40 and res[3.0][0] <= 0.75 * res[0.0][0], (res[3.0][0], res[0.0][0])
+    assert res[3.0][1] == res[0.0][1] and len(res[3.0][1]) >= 200  # the same passes, only sooner
