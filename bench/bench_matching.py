@@ -162,7 +162,7 @@ def _run(a, out: dict) -> int:
         secs = 100000 if n == 1 else a.seconds
         trs = fleet(n, secs)
         all_traces[n] = trs
-        m = FleetMatcher(net, keep_matched=True)
+        m = FleetMatcher(net, keep_matched=True, **({} if a.kernel is None else {"kernel": a.kernel}))
         T = max(len(x[1]) for x in trs)
         ids = np.array([f"bus{i}" for i in range(n)])
         # per second: the fixes of all buses that have one
@@ -188,8 +188,8 @@ def _run(a, out: dict) -> int:
         results.append((n, npts, el, good.mean(), m.state_bytes_per_bus, cel))
         out["busride"][str(n)] = {"points_per_s": npts / el, "points_per_cpu_s": npts / cel, "on_route": float(good.mean()),
                                   "points": npts, "seconds": el,
-                                  "crossings": ncr, "state_kib_per_bus": m.state_bytes_per_bus / 1024}
-        print(f"busride FleetMatcher, {n:5d} buses: {npts:7d} fixes in {el:6.2f} s = {npts / el:9.0f} points/s, "
+                                  "crossings": ncr, "state_kib_per_bus": m.state_bytes_per_bus / 1024, "kernel": m.kernel}
+        print(f"busride FleetMatcher ({m.kernel}), {n:5d} buses: {npts:7d} fixes in {el:6.2f} s = {npts / el:9.0f} points/s, "
               f"({npts / cel:.0f} per CPU second), on-route {good.mean():.4f}, {ncr} crossings, state {m.state_bytes_per_bus / 1024:.1f} KiB/bus")
 
     if a.no_fastmm:

@@ -7,6 +7,8 @@ Each hit is refined by an exact projection onto its polyline piece and the two n
 
 from __future__ import annotations
 
+from typing import Any
+
 import numpy as np
 from scipy.spatial import cKDTree
 
@@ -47,14 +49,19 @@ class CandidateIndex:
         i = np.clip(i, seg.sec_ptr[sec], np.maximum(seg.sec_ptr[sec + 1] - 2, seg.sec_ptr[sec]))
         return self.piece_dir[i]
 
-    def query(self, q: np.ndarray, radius_m: float, k: int | None = None, max_cand: int = 8):
-        """Best candidates per fix: arrays (Q, max_cand*2) of section, chainage, distance (inf = none)."""
+    def query(self, q: np.ndarray, radius_m: float, k: int | None = None, max_cand: int = 8, nb: Any = None):
+        """Best candidates per fix: arrays (Q, max_cand*2) of section, chainage, distance (inf = none).
+        ``nb``: the compiled kernels (kernels.py) for the refinement after the tree query; same results."""
         seg = self.seg
         Q = len(q)
         kk = min(k or 3 * max_cand, len(self.xy))
         d, j = self.tree.query(q, k=kk, distance_upper_bound=radius_m + 10.0)
         d = d.reshape(Q, kk)
         j = j.reshape(Q, kk)
+        if nb is not None:
+            return nb.refine_candidates(np.ascontiguousarray(q, float), d, j.astype(np.int64), self.sec, self.piece,
+                                        self.n_pieces, seg.sec_ptr, seg.sec_xy, seg.sec_cum, seg.sec_reverse,
+                                        seg.sec_length, float(radius_m), int(max_cand))
         ok = np.isfinite(d)
         j = np.where(ok, j, 0)
         s = self.sec[j]

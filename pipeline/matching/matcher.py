@@ -231,7 +231,7 @@ class FleetMatcher:
         rank = np.empty(n, np.int64)
         rank[order] = np.arange(n) - grp_start
         # candidate search for every fix of the call at once (one tree query)
-        cand = self.index.query(xy, max(self.cfg.radius_m, 5 * self.cfg.sigma_m), max_cand=self.cfg.max_cand)
+        cand = self.index.query(xy, max(self.cfg.radius_m, 5 * self.cfg.sigma_m), max_cand=self.cfg.max_cand, nb=self._nb)
         out: list[Crossing] = []
         for k in range(int(rank.max()) + 1 if n else 0):
             m = (rank == k) & ok
