@@ -26,7 +26,9 @@ backtracking from the held step
 from, minus the up to ``lag`` moving fixes after the stop that a count-based lag would have
 waited for); the held step is handed to the crossing tracker at its first fix now and at its last
 fix when the bus moves on, and the tracker is told the bus stands (`CrossingTracker.standing`),
-so a boundary just before the stop is timed now — by the rule it would get anyway.
+so a boundary just before the stop is timed now — by the rule it would get anyway. An ambiguous
+stop still has what every plausible path agrees on decided then (`_decide_fork`), including the
+boundary at a junction node the bus crossed as it stopped, whatever branch it is on.
 
 Route-aware mode: ``set_route(bus, route_path(network, route_id))``; candidates not on the route's sections pay
 ``off_route_penalty`` nats, so the route wins ties, but a real detour (fixes far from the route)
@@ -408,16 +410,19 @@ class FleetMatcher:
         return out + self.tracker.standing(s)
 
     def _decide_fork(self, s: int, p: int) -> list[Crossing]:
-        """Bus ``s`` has stood ``hold_decide_s`` near a junction node and its candidates are
-        ambiguous between the branches out of that node (not decisive): decide what every branch
-        agrees on. The candidates still in play (within ``hold_decide_margin`` of the best) are
-        backtracked; their paths share a prefix and then part. If every position after the prefix,
-        on every path, lies past the end node of the prefix's last section (on another section,
-        reached through that node, or at that section's end within ``hold_same_place_m``, the same
-        place), the prefix is decided now and the tracker times the boundary at the node
-        (`CrossingTracker.standing_at_node`) by the best path: the segment before the fork is
-        passed on every branch. The rest waits for the fixes after the stop, which choose the
-        branch. Tried once per held step: a held step's scores do not change while the bus stands."""
+        """Bus ``s`` has stood ``hold_decide_s`` and its stop is not decisive (ambiguous, e.g.
+        between the branches out of a junction): decide what every candidate still in play (within
+        ``hold_decide_margin`` of the best) agrees on. Their paths, backtracked, share a prefix and
+        then part: the prefix is decided now. If every position after it, on every path, lies past
+        the end node of the prefix's last section (on a section reached through the node; a moving
+        fix may also be at that section's end within ``hold_same_place_m``) and the best path
+        crosses the node between its last moving fix and the standstill, the tracker times the
+        boundary at the node now (`CrossingTracker.standing_at_node`): the segment before the fork
+        is passed on every branch. Not when the bus may stand before the node (its exit is then at
+        departure), nor when the best path crosses it at a moving fix (its time needs the line fit
+        over fixes not decided yet). The rest waits for the fixes after the stop, which choose the
+        branch. Tried once per held step: a held step's scores do not change while the bus stands
+        (docs/matching.md has the measurements)."""
         cfg, seg, st, H = self.cfg, self.seg, self.state, self.H
         st.r_fork[s, p] = True
         n, first = int(st.nstep[s]), int(st.ndec[s])
