@@ -47,15 +47,83 @@ def main() -> int:
     ap.add_argument("--no-fastmm", action="store_true", help="skip the fastmm comparison")
     ap.add_argument("--fleets", type=int, nargs="+", default=[1, 100, 1000], help="fleet sizes (default 1 100 1000)")
     ap.add_argument("--json", help="also write points/s and on-route per fleet size to this JSON file")
+    ap.add_argument("--latency", action="store_true", help="instead: segment exit -> crossing emitted, in trace time, "
+                    "on bench_fleet's traffic (Singapore extract, a 20 s stop every 600 m)")
+    ap.add_argument("--latency-buses", type=int, default=120, help="buses of the latency run (default 120)")
+    ap.add_argument("--kernel", choices=["numba", "numpy"], help="matcher kernels (default: the matcher's default)")
     a = ap.parse_args()
     out: dict = {"machine": {"cores": os.cpu_count(), "load_avg_at_start": os.getloadavg()}, "busride": {}, "fastmm": {},
                  "ratio_busride_over_fastmm": {}}
     try:
-        return _run(a, out)
+        return _latency(a, out) if a.latency else _run(a, out)
     finally:
         if a.json:
             out["machine"]["load_avg_at_end"] = os.getloadavg()
             Path(a.json).write_text(json.dumps(out, indent=1))
+
+
+def _latency(a, out: dict) -> int:
+    """Exit -> emitted latency of the matcher alone, in trace time (no machine load in it): every
+    bus of bench_fleet's traffic pushed fix by fix with speed and hdop, as the pipeline stage does;
+    latency = time of the fix whose push returned the crossing - the crossing's exit time."""
+    import fleet_traffic as ft  # bench/ is on sys.path when run as a script
+
+    net = ft.load_network()
+    traces = ft.make_traces(net)
+    n, secs = a.latency_buses, a.seconds
+    rng = np.random.default_rng(1)
+    trace_of = np.arange(n) % len(traces)
+    phase = np.array([rng.integers(0, max(1, len(traces[k]) - secs - 2)) for k in trace_of])
+    ids = [ft.bus_id(b) for b in range(n)]
+    kw = {} if a.kernel is None else {"kernel": a.kernel}
+    m = FleetMatcher(net, **kw)
+    # the truth of the same traces (fleet_traffic.make_traces is deterministic: same routes, stops, seeds)
+    from busride.pipeline.matching.synth import make_trace
+
+    truth = []
+    for rid in sorted(net.routes):
+        rp = route_path(net, rid)
+        stops = tuple((s, 20.0) for s in np.arange(400.0, rp.length_m - 100.0, 600.0))
+        for seed in range(3):
+            tr = make_trace(net, rp, v_mps=9.0, stops=stops, seed=seed)
+            byseg: dict = {}
+            for sid, te, tx in tr.crossings:
+                byseg.setdefault(sid, []).append((te - tr.t_s[0], tx - tr.t_s[0]))
+            truth.append(byseg)
+    err_exit = []
+    lat_s, crossings, complete = [], 0, 0
+    c = time.process_time()
+    for k in range(secs):
+        i = np.minimum(phase + k, [len(traces[j]) - 1 for j in trace_of])
+        la = np.array([traces[j].lat[ii] for j, ii in zip(trace_of, i)])
+        lo = np.array([traces[j].lon[ii] for j, ii in zip(trace_of, i)])
+        sp = np.array([traces[j].speed[ii] for j, ii in zip(trace_of, i)])
+        for cr in m.push(ids, np.full(n, float(k)), la, lo, speed=sp, hdop=np.full(n, 0.9)):
+            crossings += 1
+            complete += cr.complete
+            if k >= 60 and cr.complete:  # past the warm-up (lag + first stops), passes the map would show
+                lat_s.append(k - cr.t_exit_s)
+                b = int(cr.bus_id[1:])
+                tt = truth[trace_of[b]].get(cr.segment_id)
+                if tt:  # the truth pass nearest in time (a route may pass a segment twice)
+                    te, tx = min(tt, key=lambda p: abs(p[1] - (cr.t_exit_s + phase[b])))
+                    err_exit.append(cr.t_exit_s + phase[b] - tx)
+    cel = time.process_time() - c
+    q = np.asarray(lat_s)
+    res = {"buses": n, "seconds": secs, "crossings": crossings, "complete": complete, "measured": len(q),
+           "cpu_s": cel, "kernel": getattr(m, "kernel", "numpy")}
+    for p in (50, 90, 95, 99):
+        res[f"p{p}_s"] = float(np.percentile(q, p)) if len(q) else None
+    res["max_s"] = float(q.max()) if len(q) else None
+    res["over_5_s"] = int((q > 5.0).sum())
+    res["over_10_s"] = int((q > 10.0).sum())
+    e = np.abs(np.asarray(err_exit))
+    res["exit_error_vs_truth"] = {"n": len(e), "p50_s": float(np.median(e)), "p90_s": float(np.percentile(e, 90)),
+                                  "p99_s": float(np.percentile(e, 99)), "over_5_s": int((e > 5).sum())}
+    out["latency"] = res
+    print("matcher exit -> emitted latency (trace time): " + ", ".join(f"{k} {v:.2f}" if isinstance(v, float) else f"{k} {v}"
+                                                                      for k, v in res.items()))
+    return 0
 
 
 def _run(a, out: dict) -> int:
@@ -94,7 +162,7 @@ def _run(a, out: dict) -> int:
         secs = 100000 if n == 1 else a.seconds
         trs = fleet(n, secs)
         all_traces[n] = trs
-        m = FleetMatcher(net, keep_matched=True)
+        m = FleetMatcher(net, keep_matched=True, **({} if a.kernel is None else {"kernel": a.kernel}))
         T = max(len(x[1]) for x in trs)
         ids = np.array([f"bus{i}" for i in range(n)])
         # per second: the fixes of all buses that have one
@@ -120,8 +188,8 @@ def _run(a, out: dict) -> int:
         results.append((n, npts, el, good.mean(), m.state_bytes_per_bus, cel))
         out["busride"][str(n)] = {"points_per_s": npts / el, "points_per_cpu_s": npts / cel, "on_route": float(good.mean()),
                                   "points": npts, "seconds": el,
-                                  "crossings": ncr, "state_kib_per_bus": m.state_bytes_per_bus / 1024}
-        print(f"busride FleetMatcher, {n:5d} buses: {npts:7d} fixes in {el:6.2f} s = {npts / el:9.0f} points/s, "
+                                  "crossings": ncr, "state_kib_per_bus": m.state_bytes_per_bus / 1024, "kernel": m.kernel}
+        print(f"busride FleetMatcher ({m.kernel}), {n:5d} buses: {npts:7d} fixes in {el:6.2f} s = {npts / el:9.0f} points/s, "
               f"({npts / cel:.0f} per CPU second), on-route {good.mean():.4f}, {ncr} crossings, state {m.state_bytes_per_bus / 1024:.1f} KiB/bus")
 
     if a.no_fastmm:

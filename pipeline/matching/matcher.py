@@ -26,7 +26,9 @@ backtracking from the held step
 from, minus the up to ``lag`` moving fixes after the stop that a count-based lag would have
 waited for); the held step is handed to the crossing tracker at its first fix now and at its last
 fix when the bus moves on, and the tracker is told the bus stands (`CrossingTracker.standing`),
-so a boundary just before the stop is timed now — by the rule it would get anyway.
+so a boundary just before the stop is timed now — by the rule it would get anyway. An ambiguous
+stop still has what every plausible path agrees on decided then (`_decide_fork`), including the
+boundary at a junction node the bus crossed as it stopped, whatever branch it is on.
 
 Route-aware mode: ``set_route(bus, route_path(network, route_id))``; candidates not on the route's sections pay
 ``off_route_penalty`` nats, so the route wins ties, but a real detour (fixes far from the route)
@@ -37,10 +39,12 @@ from __future__ import annotations
 
 from collections.abc import Hashable, Iterable
 from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
 from numpy.typing import ArrayLike
 
+from busride.pipeline.matching import kernels as _kernels
 from busride.pipeline.matching.cache import shared as _shared
 from busride.pipeline.matching.candidates import CandidateIndex
 from busride.pipeline.matching.crossings import Crossing, CrossingTracker
@@ -73,6 +77,7 @@ class MatchConfig:
     hold_same_place_m: float = 20.0  # … elsewhere = farther than this along the road (a section end = the next one's start)
     max_outliers: int = 4
     graph_radius_m: float = 1000.0
+    kernel: str = "numba"           # "numba": compiled kernels (kernels.py); "numpy": the reference path, same results
 
 
 @dataclass
@@ -136,6 +141,11 @@ class FleetMatcher:
         self.index: CandidateIndex = _shared(seg, "cand", lambda: CandidateIndex(seg))
         self.graph: SectionGraph = _shared(seg, f"graph{radius}", lambda: SectionGraph(seg, radius))
         self.tracker = CrossingTracker(self.seg, self.graph, self.cfg.sigma_m)
+        if self.cfg.kernel not in ("numba", "numpy"):
+            raise ValueError(f"matcher kernel must be 'numba' or 'numpy', not {self.cfg.kernel!r}")
+        # the compiled kernels when numba is there (a pinned dependency); the NumPy path otherwise
+        self.kernel = "numba" if self.cfg.kernel == "numba" and _kernels.available() else "numpy"
+        self._nb: Any = _kernels.load() if self.kernel == "numba" else None
         self.route_aware = route_aware
         self.keep_matched = keep_matched
         self._matched: list[tuple[np.ndarray, ...]] = []
@@ -149,7 +159,7 @@ class FleetMatcher:
         self.state = MatcherState.empty(16, self.C, self.H, self.cfg.stand_window)
         self.tracker.ensure(16)
         self.stats = {"fixes": 0, "outliers": 0, "breaks": 0, "held": 0, "out_of_order": 0, "gaps": 0,
-                      "dead_ends": 0}
+                      "dead_ends": 0, "fork_decided": 0}
 
     # ---- state ---------------------------------------------------------------------------------
     @property
@@ -223,7 +233,7 @@ class FleetMatcher:
         rank = np.empty(n, np.int64)
         rank[order] = np.arange(n) - grp_start
         # candidate search for every fix of the call at once (one tree query)
-        cand = self.index.query(xy, max(self.cfg.radius_m, 5 * self.cfg.sigma_m), max_cand=self.cfg.max_cand)
+        cand = self.index.query(xy, max(self.cfg.radius_m, 5 * self.cfg.sigma_m), max_cand=self.cfg.max_cand, nb=self._nb)
         out: list[Crossing] = []
         for k in range(int(rank.max()) + 1 if n else 0):
             m = (rank == k) & ok
@@ -343,10 +353,11 @@ class FleetMatcher:
         st.last_t[bs] = ts
         st.last_xy[bs] = fx.xy[stand]
         if self.cfg.hold_decide_s > 0:
-            due = (ts - st.r_t[bs, ps] >= self.cfg.hold_decide_s) & ~st.r_early[bs, ps] & (st.ndec[bs] < st.nstep[bs])
-            due[due] = self._decisive(bs[due], ps[due])
-            for s in bs[due].tolist():
-                out += self._decide_standing(s)
+            due = ((ts - st.r_t[bs, ps] >= self.cfg.hold_decide_s) & ~st.r_early[bs, ps] & ~st.r_fork[bs, ps]
+                   & (st.ndec[bs] < st.nstep[bs]))
+            decisive = self._decisive(bs[due], ps[due])
+            for s, p, d in zip(bs[due].tolist(), ps[due].tolist(), decisive.tolist()):
+                out += self._decide_standing(s) if d else self._decide_fork(s, p)
         return fx.take(~stand)
 
     def _decisive(self, b: np.ndarray, p: np.ndarray) -> np.ndarray:
@@ -397,6 +408,69 @@ class FleetMatcher:
         st.r_j[s, p] = cols[0]
         st.tail_p[s] = p
         return out + self.tracker.standing(s)
+
+    def _decide_fork(self, s: int, p: int) -> list[Crossing]:
+        """Bus ``s`` has stood ``hold_decide_s`` and its stop is not decisive (ambiguous, e.g.
+        between the branches out of a junction): decide what every candidate still in play (within
+        ``hold_decide_margin`` of the best) agrees on. Their paths, backtracked, share a prefix and
+        then part: the prefix is decided now. If every position after it, on every path, lies past
+        the end node of the prefix's last section (on a section reached through the node; a moving
+        fix may also be at that section's end within ``hold_same_place_m``) and the best path
+        crosses the node between its last moving fix and the standstill, the tracker times the
+        boundary at the node now (`CrossingTracker.standing_at_node`): the segment before the fork
+        is passed on every branch. Not when the bus may stand before the node (its exit is then at
+        departure), nor when the best path crosses it at a moving fix (its time needs the line fit
+        over fixes not decided yet). The rest waits for the fixes after the stop, which choose the
+        branch. Tried once per held step: a held step's scores do not change while the bus stands
+        (docs/matching.md has the measurements)."""
+        cfg, seg, st, H = self.cfg, self.seg, self.state, self.H
+        st.r_fork[s, p] = True
+        n, first = int(st.nstep[s]), int(st.ndec[s])
+        comp = np.nonzero(st.score[s] > -cfg.hold_decide_margin)[0]
+        npend = n - first
+        cols = np.empty((len(comp), npend), np.int64)  # cols[h, i]: path h's column at step first + i
+        j = comp
+        for i in range(npend - 1, -1, -1):
+            cols[:, i] = j
+            if i > 0:
+                j = st.r_bp[s, (first + i) % H, j]
+        agree = (cols == cols[:1]).all(axis=0)
+        if agree.all():
+            return []
+        k = int(np.argmin(agree))  # the first step where the paths part
+        out: list[Crossing] = []
+        for q in range(k):  # the steps every path agrees on: decided now
+            out += self._emit(np.array([s]), np.array([(first + q) % H]), np.array([cols[0, q]]))
+        tr = self.tracker.state
+        if k > 0:
+            ps = int(st.r_sec[s, (first + k - 1) % H, cols[0, k - 1]])
+        else:  # they part at the first undecided step: they must come from the decided one before it
+            if first == 0 or not tr.active[s]:
+                return out
+            jp = st.r_bp[s, first % H, cols[:, 0]]
+            ps = int(tr.sec[s])
+            if not (st.r_sec[s, (first - 1) % H, jp] == ps).all():
+                return out
+        steps = (first + np.arange(k, npend)) % H
+        sec = st.r_sec[s, steps[None, :], cols[:, k:]]
+        off = st.r_off[s, steps[None, :], cols[:, k:]]
+        node = int(seg.sec_end[ps])
+        beyond = (sec != ps) & (sec != seg.sec_reverse[ps])
+        at_end = (sec == ps) & (off >= seg.sec_length[ps] - cfg.hold_same_place_m)
+        at_end[:, -1] = False  # where the bus stands, every path must be past the node: before it, the exit is at departure
+        if seg.sec_start[ps] != node and (beyond | at_end).all():
+            # the node's time on the best path: its first position past the node (or at it)
+            h = int(np.nonzero(comp == np.argmax(st.score[s]))[0][0])
+            i = int(np.nonzero(sec[h] != ps)[0][0])
+            if i != npend - 1 - k:
+                # the best path passes the node before the stop, at a moving fix: its time there
+                # needs the moving fixes after it (the line fit); they are not decided yet
+                return out
+            start = int(seg.sec_start[sec[h, i]])
+            ds = float(off[h, i]) + (0.0 if start == node else float(self.graph.lookup(np.array([node]), np.array([start]))[0]))
+            out += self.tracker.standing_at_node(s, node, float(st.r_t[s, steps[i]]), ds)
+            self.stats["fork_decided"] += s in self.tracker.fork
+        return out
 
     def _emit_tails(self, b: np.ndarray) -> list[Crossing]:
         """Buses ``b`` left an early-decided standstill (or their run ends): hand on its last fix."""
@@ -466,6 +540,16 @@ class FleetMatcher:
         pen = np.where(use_twin, cfg.uturn_penalty_m, 0.0)
         return np.where(feasible, -(np.abs(d - fx.dgc[:, None, None]) + pen) / cfg.beta_m, -np.inf)
 
+    def _viterbi_nb(self, fx: _Fixes, prev: np.ndarray, loge: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """`_transition` + the max over the previous step, as one compiled pass (kernels.py)."""
+        cfg, seg, st, g = self.cfg, self.seg, self.state, self.graph
+        b = fx.slot
+        return self._nb.viterbi_step(
+            st.score[b], st.r_sec[b, prev], st.r_off[b, prev], np.isfinite(st.r_dist[b, prev]), fx.sec, fx.off,
+            np.isfinite(fx.dist), fx.dt, fx.dgc, loge, seg.sec_length, seg.sec_start, seg.sec_end, seg.sec_reverse,
+            g.keys, g.dist, g.n_nodes, float(cfg.back_tol_m), float(cfg.uturn_penalty_m), float(cfg.vmax_mps),
+            float(cfg.beta_m))
+
     def _viterbi(self, fx: _Fixes, loge: np.ndarray, out: list[Crossing]) -> tuple[np.ndarray, np.ndarray]:
         """The Viterbi update: new scores (n, C) and back-pointers (n, C) for every bus. A bus
         that starts a run scores its emission alone (back-pointer -1); a moving bus whose every
@@ -477,12 +561,15 @@ class FleetMatcher:
         bp = np.tile(np.arange(self.C), (len(b), 1))
         if mv.any():
             bm = b[mv]
-            logt = self._transition(fx.take(mv), (st.nstep[bm] - 1) % self.H)
-            tot = st.score[bm][:, :, None] + logt
-            j = np.argmax(tot, axis=1)
-            best = np.take_along_axis(tot, j[:, None, :], 1)[:, 0, :]
-            new_score[mv] = best + loge[mv]
-            bp[mv] = j
+            if self._nb is not None:
+                new_score[mv], bp[mv] = self._viterbi_nb(fx.take(mv), (st.nstep[bm] - 1) % self.H, loge[mv])
+            else:
+                logt = self._transition(fx.take(mv), (st.nstep[bm] - 1) % self.H)
+                tot = st.score[bm][:, :, None] + logt
+                j = np.argmax(tot, axis=1)
+                best = np.take_along_axis(tot, j[:, None, :], 1)[:, 0, :]
+                new_score[mv] = best + loge[mv]
+                bp[mv] = j
             dead = ~np.isfinite(new_score[mv]).any(axis=1)
             if dead.any():  # no feasible transition: end the run, start a new one here
                 self.stats["dead_ends"] += int(dead.sum())
@@ -511,6 +598,7 @@ class FleetMatcher:
         st.r_t2[b, pos] = fx.t
         st.r_nh[b, pos] = 0
         st.r_early[b, pos] = False
+        st.r_fork[b, pos] = False
         st.nstep[b] += 1
         st.has_last[b] = True
         st.last_t[b] = fx.t
