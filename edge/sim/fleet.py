@@ -316,8 +316,25 @@ class FleetSim:
                     "t_exit_ns": p.epoch_ns + int(round(float(bus.clock.to_bus(t1)) * 1e9)),
                     "speed_kmh": (float(pp.length_m[j]) / (t1 - t0) * 3.6) if t1 > t0 else float("nan"),
                     "speed_sd_kmh": float(np.std(vv) * 3.6), "bri_m_s2": float(bri[j]), "flags": ";".join(flags),
-                    "sensor_gain": float(gain_at(self.gains[b], self.drifts[b], t0))})
+                    "sensor_gain": float(gain_at(self.gains[b], self.drifts[b], t0)),
+                    "iri_m_per_km": self._pass_iri(bus, t0, float(pp.length_m[j]))})
         return rows
+
+    def _pass_iri(self, bus: BusPlan, t_enter_s: float, length_m: float) -> float:
+        """The pass's true IRI: the golden car continuously along the bus's own road (truth.path_iri)."""
+        s_in = float(bus.profile.at(np.array([t_enter_s]))[0][0])
+        return _truth.path_iri(lambda s: self._path_elevation(bus.itinerary, s), s_in, s_in + length_m)
+
+    def _path_elevation(self, it: Itinerary, s: np.ndarray) -> np.ndarray:
+        """Hidden road elevation at itinerary distances s (non-decreasing; sections joined as driven)."""
+        k, c = it.locate(s)
+        z = np.empty(s.shape)
+        bounds = np.flatnonzero(np.diff(k)) + 1
+        for a, b in zip(np.r_[0, bounds], np.r_[bounds, k.size]):
+            sec = self.network.sections[it.pieces[k[a]].section_id]
+            surf = self.surface.section(sec.section_id, sec.length_m)
+            z[a:b] = np.interp(c[a:b], np.arange(surf.elev_m.size) * surf.dx_m, surf.elev_m)
+        return z
 
     def segment_rows(self, passes: list[dict] | None = None) -> list[dict]:
         passes = self.pass_rows() if passes is None else passes
@@ -334,8 +351,12 @@ class FleetSim:
             sec = self.network.sections[sid]
             surf = self.surface.section(sid, sec.length_m)
             iri = _truth.segment_iri(surf.elev_m, surf.dx_m, [(g.chainage_from_m, g.chainage_to_m) for g in sec.segments])
-            for g, val in zip(sec.segments, iri):
+            for g, run in zip(sec.segments, iri):
                 ps = by_seg.get(g.segment_id, [])
+                # the true IRI: the median pass's continuous run along its road (docs/simulator.md)
+                path = np.array([r["iri_m_per_km"] for r in ps], float)
+                path = path[np.isfinite(path)]
+                val = float(np.median(path)) if path.size else run
                 bri = np.array([r["bri_m_s2"] for r in ps])
                 spd = np.array([r["speed_kmh"] for r in ps])
                 defects = [d for d in surf.defects if g.chainage_from_m <= d["at_m"] < g.chainage_to_m]
@@ -346,7 +367,7 @@ class FleetSim:
                              "bri_mean_m_s2": float(bri.mean()) if bri.size else float("nan"),
                              "bri_sd_m_s2": float(bri.std()) if bri.size > 1 else float("nan"),
                              "speed_mean_kmh": float(spd.mean()) if spd.size else float("nan"),
-                             "n_defects": len(defects), "waviness": surf.waviness})
+                             "n_defects": len(defects), "waviness": surf.waviness, "iri_section_run_m_per_km": run})
         return rows
 
     def _bus_truth(self, i: int) -> dict:

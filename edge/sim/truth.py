@@ -1,9 +1,15 @@
 """Ground truth of a simulated run: true IRI per segment, true BRI per pass, and everything to redo it.
 
-* **IRI** of a segment: the golden car (``pipeline.science.iri``) over the *hidden* profile of the
-  segment's directed section, run continuously from the section's start (the standard's 11 m
-  initialisation happens once, there) and averaged over the segment's chainage range — i.e.
-  ``iri_intervals`` of the section profile with the segment's edges.
+* **IRI** of a pass (``path_iri``): the golden car (``pipeline.science.iri``, ASTM E1926) run
+  continuously along the road the bus drove — the hidden profiles of the sections of its itinerary,
+  joined as it drives them — started ``PATH_LEAD_M`` before the segment (the standard's 11 m
+  initialisation happens there, its transient has died out at the segment) and averaged over the
+  segment: a profiler's continuous run, as a road authority's fixed-interval IRI is computed.
+* **IRI** of a segment: the median of its full, non-warm-up passes' IRI (passes over the same
+  approach share one value: the median is the run along the approach most passes take); a segment
+  without such passes: the golden car over its section's profile run from the section's start
+  (``segment_iri``, also written as ``iri_section_run_m_per_km``: the convention before, which
+  restarts the car at every section start and so ignores the junction and the road before it).
 * **BRI** of a pass: the W_k-weighted RMS (``pipeline.science.wk.WkFilter``, state carried through
   the whole run exactly as a real bus's filter would be) of the *noise-free* seat acceleration at
   the output rate, over the samples whose true time lies in [true entry, true exit) of the segment.
@@ -18,11 +24,12 @@ import csv
 import json
 from dataclasses import dataclass, field
 from pathlib import Path
+from typing import Callable
 
 import numpy as np
 
 from busride.core.output import neutralise_cell
-from busride.pipeline.science.iri import bin_means, iri_intervals
+from busride.pipeline.science.iri import bin_means, iri_intervals, rectified_slope
 
 
 @dataclass
@@ -84,6 +91,26 @@ def segment_iri(elev: np.ndarray, dx: float, edges: list[tuple[float, float]]) -
     e = np.round(np.array([a for a, _ in edges] + [edges[-1][1]]), 6)
     means, count = bin_means(res.rectified_slope, res.positions_m, e)
     return [float(1000.0 * m) if c > 0 else float("nan") for m, c in zip(means, count)]
+
+
+#: Run-in of a pass's golden car before the segment: the 11 m initialisation plus ≫ the car's
+#: transient (its body mode decays by e within ≈ 7 m at 80 km/h).
+PATH_LEAD_M = 60.0
+PATH_DX_M = 0.025
+
+
+def path_iri(elevation_at: Callable[[np.ndarray], np.ndarray], s_from: float, s_to: float, *,
+             lead_m: float = PATH_LEAD_M, dx_m: float = PATH_DX_M, s_min: float = 0.0) -> float:
+    """IRI (m/km) of [s_from, s_to) along a path: the golden car run continuously over the path's
+    elevation ``elevation_at(s)`` from ``lead_m`` before ``s_from`` (not before ``s_min``, where the
+    path starts). NaN for an empty range."""
+    if not s_to > s_from:
+        return float("nan")
+    s0 = max(s_from - lead_m, s_min)
+    s = s0 + np.arange(int(np.floor((s_to - s0) / dx_m + 1e-9)) + 2) * dx_m
+    rs, pos = rectified_slope(elevation_at(s), dx_m)
+    means, count = bin_means(rs, pos + s0, np.array([s_from, s_to]))
+    return float(1000.0 * means[0]) if count[0] > 0 else float("nan")
 
 
 def write_csv(path: Path, rows: list[dict], columns: list[str]) -> None:

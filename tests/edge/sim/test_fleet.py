@@ -67,7 +67,8 @@ def test_fixes_near_the_bus_and_in_singapore(run):
     assert np.median(err) < 8.0
 
 
-def test_truth_iri_equals_science_core_per_segment(run, tmp_path):
+def test_truth_section_run_iri_equals_science_core_per_segment(run, tmp_path):
+    """The former convention, kept as ``iri_section_run_m_per_km``: the golden car from the section's start."""
     sim, _ = run
     sim.write_truth(tmp_path)
     rows = list(csv.DictReader(open(tmp_path / "segments.csv")))
@@ -79,8 +80,45 @@ def test_truth_iri_equals_science_core_per_segment(run, tmp_path):
         i0 = int(round(a / surf.dx_m))
         ref = iri_intervals(surf.elev_m, surf.dx_m, round(b - a, 6), start_index=i0).intervals[0]
         assert abs(ref.start_m - a) < 1e-6
-        assert float(r["iri_m_per_km"]) == pytest.approx(ref.iri_m_per_km, rel=1e-5)
+        assert float(r["iri_section_run_m_per_km"]) == pytest.approx(ref.iri_m_per_km, rel=1e-5)
         assert 0.5 < float(r["iri_m_per_km"]) < 30.0
+
+
+def test_truth_pass_iri_is_the_golden_car_run_on_through_the_junction(run, tmp_path):
+    """A pass over a section's first segment, entered from another section: its true IRI is
+    ``iri_intervals`` over the two sections' profiles concatenated (the road as the bus drove it),
+    the car started 60 m before the junction; the segment's truth is the median of its passes."""
+    sim, _ = run
+    rows = sim.pass_rows()
+    checked = 0
+    for r in rows:
+        bus = next(b for b in sim.buses if b.bus_id == r["bus_id"])
+        it = bus.itinerary
+        sec, seg = sim.network.segment(r["segment_id"])
+        if seg.chainage_from_m != 0 or r["flags"]:
+            continue
+        k = next(i for i, pc in enumerate(it.pieces) if pc.section_id == sec.section_id
+                 and abs(it.piece_start_s[i] - float(bus.profile.at(np.array([r["t_enter_s"]]))[0][0])) < 0.05)
+        prev = it.pieces[k - 1] if k > 0 else None
+        if prev is None or prev.c1 - prev.c0 < 61.0 or prev.section_id == sec.section_id:
+            continue
+        ps = sim.surface.section(prev.section_id, sim.network.sections[prev.section_id].length_m)
+        cs = sim.surface.section(sec.section_id, sec.length_m)
+        i1 = int(round(prev.c1 / ps.dx_m))
+        i0 = i1 - int(round(60.0 / ps.dx_m))
+        road = np.concatenate([ps.elev_m[i0:i1 + 1], cs.elev_m[1:]])      # both 0 at the junction
+        ref = iri_intervals(road, cs.dx_m, round(seg.length_m, 6), start_index=i1 - i0).intervals[0]
+        assert r["iri_m_per_km"] == pytest.approx(ref.iri_m_per_km, rel=2e-3)
+        checked += 1
+    assert checked >= 3
+    sim.write_truth(tmp_path)
+    segs = {s["segment_id"]: float(s["iri_m_per_km"]) for s in csv.DictReader(open(tmp_path / "segments.csv"))}
+    by_seg: dict[str, list[float]] = {}
+    for r in rows:
+        if not r["flags"]:
+            by_seg.setdefault(r["segment_id"], []).append(r["iri_m_per_km"])
+    for sid, vals in by_seg.items():
+        assert segs[sid] == pytest.approx(float(np.median(vals)), rel=1e-5)
 
 
 def test_truth_bri_equals_one_shot_wk_of_the_records(run, tmp_path):
