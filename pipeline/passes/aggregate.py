@@ -23,6 +23,7 @@ from scipy import stats
 from busride.pipeline.passes._science import lta_class, ride_quality_class
 from busride.pipeline.science.changepoint import theil_sen
 from busride.pipeline.science.estimator_error import shared_error_rel
+from busride.pipeline.science.recon_error import reconstruction_shared_rel
 
 SECONDS_PER_MONTH = 30.4375 * 86400.0
 DEFAULT_MIN_PASSES = 3
@@ -32,13 +33,6 @@ _MAD_SCALE = 1.0 / 0.6744897501960817  # MAD → σ for normal data (1/Φ⁻¹(�
 USABLE_FIELDS = ("iri_m_per_km", "bri_m_s2", "speed_kmh", "iri_ratio_m_per_km", "iri_ratio_sigma",
                  "iri_reconstruction_m_per_km", "iri_reconstruction_sigma", "iri_sigma")
 Z90 = 1.6448536269514722   # two-sided 90 % normal quantile
-#: Share of the reconstruction's per-pass σ that passes over the same segment have in common, so that
-#: averaging does not remove it (docs/estimators.md §Segment interval); most of its error is per pass
-#: (noise, speed, each bus's own mismatch). Measured on ISO 8608
-#: roads (w 1.8–3.0), five passes by buses each within ±5 % of the model: share 0 → the 90 %
-#: interval covers 0.69 of segments, 0.25 → 0.90, 0.5 → 1.00. A fleet-wide offset (every bus 3 %
-#: off the same way) is not averaged by any number of passes: 0.25 → 0.54 there, 0.75 → 0.98.
-RECONSTRUCTION_SHARE = 0.25
 
 
 def segment_interval(values: np.ndarray, sigmas: np.ndarray, estimator: str, *, length_m: float | None = None,
@@ -79,13 +73,15 @@ def estimator_shared_rel(estimator: str, length_m: float | None, iri: np.ndarray
     Ratio: a road reads high or low through b1(v) at every pass, so all of a pass's σ (the calibration
     table's scatter between roads) is shared — never less than the figure measured on simulated truth
     for the segment's length (`science.estimator_error`; short segments err more). Reconstruction:
-    `RECONSTRUCTION_SHARE` of the passes' median relative σ (most of its error is per pass: noise,
-    speed, each bus's own mismatch; docs/estimators.md)."""
+    the shared error measured on simulated truth for the segment's length
+    (`science.recon_error.reconstruction_shared_rel`: band extrapolation, the neighbouring road
+    in every record, the fleet's mean model mismatch); the rest of its error is per pass (noise,
+    speed, each bus's own mismatch) and is in the passes' scatter (docs/estimators.md)."""
+    if estimator == "reconstruction":
+        return reconstruction_shared_rel(length_m)
     rel = sigma / iri
     rel = rel[np.isfinite(rel) & (rel > 0)]
     pass_rel = float(np.median(rel)) if rel.size else 0.0
-    if estimator == "reconstruction":
-        return RECONSTRUCTION_SHARE * pass_rel
     return max(pass_rel, shared_error_rel(length_m, "ratio"))
 
 

@@ -111,16 +111,17 @@ def test_each_estimators_median_and_interval_survive_merges():
 
 
 def test_segment_interval_one_pass_is_its_own_sigma_and_many_passes_shrink_to_the_shared_part():
-    from busride.pipeline.passes.aggregate import RECONSTRUCTION_SHARE, _z, segment_interval
+    from busride.pipeline.passes.aggregate import _z, segment_interval
     from busride.pipeline.science.estimator_error import shared_error_rel
+    from busride.pipeline.science.recon_error import reconstruction_shared_rel
     z = _z(0.90)
     med, lo, hi, _ = segment_interval(np.array([4.0]), np.array([0.2]), "reconstruction")
     assert (med, lo, hi) == (4.0, pytest.approx(4.0 * math.exp(-z * 0.05)), pytest.approx(4.0 * math.exp(z * 0.05)))
     rng = np.random.default_rng(3)
     v = 4.0 + rng.normal(0, 0.2, 4000)
-    med, lo, hi, se = segment_interval(v, np.full(v.size, 0.2), "reconstruction")
-    # SE of the median of 4000 → 0.1 %; the reconstruction's shared quarter of σ (5 % → 1.25 %) remains
-    assert se == pytest.approx(RECONSTRUCTION_SHARE * 0.2 / med)
+    med, lo, hi, se = segment_interval(v, np.full(v.size, 0.2), "reconstruction", length_m=25.0)
+    # SE of the median of 4000 → 0.1 %; the reconstruction's shared error measured for 25 m remains
+    assert se == reconstruction_shared_rel(25.0) > reconstruction_shared_rel(100.0)
     assert math.log(hi / lo) / 2 == pytest.approx(z * math.hypot(1.2533 * 0.05 / math.sqrt(4000), se), rel=0.05)
     # the ratio: all of its passes' σ is shared, never less than the measured figure for the length
     for length in (25.0, 100.0):
