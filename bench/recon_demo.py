@@ -62,6 +62,7 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--noise", type=float, default=0.02)
     ap.add_argument("--out", default="/tmp/recon_demo.csv")
     ap.add_argument("--max-passes", type=int, default=0, help="0: all full passes")
+    ap.add_argument("--only-buses", type=int, default=0, help="decompose only the first N buses (0: all)")
     a = ap.parse_args(argv)
     t_start = time.monotonic()
     network = load_demo_network()
@@ -77,7 +78,7 @@ def main(argv: list[str] | None = None) -> int:
     n_total = int(np.floor(params.duration_s * fs + 1e-9))
     rows = []
     sec_rough = {}
-    for b, bus in enumerate(sim.buses):
+    for b, bus in enumerate(sim.buses[:a.only_buses or None]):
         rate = fs * (1.0 + bus.clock.drift)
         model = sim.bus_models[b] if sim.bus_models is not None else None
         # the bus's whole noise-free seat signal (the simulator's own path, block by block)

@@ -35,11 +35,16 @@ This is a 1 σ estimate; a 90 % interval is ± 1.645 σ.
 
 Seat position (``seat_ahead_m``, ``wheelbase_m``; default 0: the seat over the rear axle, the
 quarter-bus as is). A seat a distance d ahead of the rear axle on a wheelbase L rides a body point
-that moves as (1 − a) × the rear corner + a × the front corner, a = d / L, and the front corner reads
-the same road L / v earlier: H(f) = H_q(f) · (1 − a + a·e^{j2πfL/v}), both corners taken as the
-quarter-bus (exact for a dynamic index of 1 and equal corners), v the record's mean speed. Dividing
-by H_q alone under-reads such a seat by ≈ 16 % for d = 1 m, L = 5.9 m (docs/estimators.md "Model
-mismatch: half-bus vs quarter-bus"); both numbers are the bus type's geometry, not fitted.
+that moves as (1 − a) × the rear corner + a × the front corner, a = d / L, and the front axle runs
+over the same road L metres ahead. Both corners taken as the quarter-bus (exact for a dynamic index
+of 1 and equal corners), the seat's response is H_q(f) applied to the mixed road
+u(x) = (1 − a)·z(x) + a·z(x + L). So step 2 divides by H_q in time and step 3 divides the mix out
+*in space*, U(n) = Z(n)·(1 − a + a·e^{j2πnL}), where the wheelbase is a fixed distance whatever the
+speed history (an earlier version divided by H_q(f)·(1 − a + a·e^{j2πfL/v̄}) in time, with the
+record's mean speed v̄: on the realistic demo's exact records, passes whose speed varies read
++5.6 % (median) that way, +1.3 % in space; docs/estimators.md). Dividing by H_q alone under-reads
+such a seat by ≈ 16 % for d = 1 m, L = 5.9 m (docs/estimators.md "Model mismatch: half-bus vs
+quarter-bus"); both numbers are the bus type's geometry, not fitted.
 """
 
 from __future__ import annotations
@@ -112,6 +117,15 @@ def _seat_transfer(params: QuarterBusParams, f: np.ndarray, v_mps: float, seat_a
         return h
     a = seat_ahead_m / wheelbase_m
     return h * (1 - a + a * np.exp(2j * np.pi * f * wheelbase_m / v_mps))
+
+
+def _seat_mix(n: np.ndarray, seat_ahead_m: float, wheelbase_m: float) -> np.ndarray | float:
+    """The body point under the seat as a mix of the rear and front corners, per spatial frequency:
+    1 − a + a·e^{j2πnL} (the front axle reads the road L ahead); 1 for a seat over the rear axle."""
+    if seat_ahead_m == 0:
+        return 1.0
+    a = seat_ahead_m / wheelbase_m
+    return 1 - a + a * np.exp(2j * np.pi * n * wheelbase_m)
 
 
 def _log_taper(f: np.ndarray, lo: float, hi: float, octaves: float) -> np.ndarray:
@@ -188,17 +202,19 @@ def reconstruct_iri(acc_m_s2: ArrayLike, fs_hz: float, speed_mps: float | ArrayL
     f_lo, f_hi = _usable_band(a, fs_hz, noise_m_s2, min(F_MAX_HZ, N_MAX_CYC_M * v_mean), snr)
     f = np.fft.rfftfreq(acc.size, 1 / fs_hz)
     band_t = _log_taper(f, f_lo, f_hi, edge_octaves)
-    h = _seat_transfer(params, f, v_mean, seat_ahead_m, wheelbase_m)
+    # the corners' dynamics in time (the quarter-bus); the seat's position below, in space
+    h = transfer_function(params, f)
     inv = np.zeros_like(h)
     live = band_t > 0
     inv[live] = band_t[live] / h[live]
     zr_t = np.fft.irfft(np.fft.rfft(a) * inv, n=acc.size)
 
-    # 3: onto the spatial grid; undo the tyre patch average in the spatial band.
+    # 3: onto the spatial grid; undo the tyre patch average — and the seat's mix of the rear and
+    # front axles' roads, a wheelbase apart *in space* whatever the speed history — in the spatial band.
     grid = np.arange(x[0], x[-1] + 1e-9, dx_m)
     zr_x = np.interp(grid, x, zr_t)
     n = np.fft.rfftfreq(grid.size, dx_m)
-    tyre = np.sinc(params.tyre_base_m * n)
+    tyre = np.sinc(params.tyre_base_m * n) * _seat_mix(n, seat_ahead_m, wheelbase_m)
     keep = n <= N_MAX_CYC_M
     spec = np.zeros(n.size, complex)
     spec[keep] = np.fft.rfft(zr_x)[keep] / tyre[keep]

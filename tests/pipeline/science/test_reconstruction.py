@@ -238,3 +238,31 @@ def test_a_seat_near_mid_wheelbase_is_refused():
         reconstruct_iri(acc, FS, 10.0, 20.0, 100.0, seat_ahead_m=3.0, wheelbase_m=5.9)
     with pytest.raises(ReconstructionError, match="seat position"):
         reconstruct_iri(acc, FS, 10.0, 20.0, 100.0, seat_ahead_m=1.0)
+
+
+def test_the_seat_position_holds_when_the_speed_varies_within_the_pass():
+    """The front axle runs a wheelbase ahead *in space*: a bus slowing from 40 to 5 km/h and pulling
+    away again inside the record (a stop at the segment's start), the seat's mix of the two axles is
+    undone on the spatial grid, for the equal-corner, decoupled half-bus (the model the geometry
+    assumes). Dividing by a time delay L / v̄ at the record's mean speed instead (the former
+    estimator) read these four passes +6.6, +3.6, +6.6, +0.2 %; in space −0.4 … +1.2 %."""
+    from busride.edge.sim.halfbus import HalfBusBank, HalfBusParams, envelope
+    params = HalfBusParams(dynamic_index=1.0, k2_f=118.12, c_f=11.34, mu_f=0.12, k1_f=355.37)
+    fs, errs = 750.0, []
+    for seed in range(4):
+        rng = np.random.default_rng([seed, 21])
+        elev = iso8608.generate_profile(320.0, DX, "B", seed=rng)
+        t = np.arange(int(60 * fs)) / fs
+        v = 11.0 - 9.5 * np.exp(-((t - 7.0) / 3.0) ** 2)            # down to 1.5 m/s at t = 7 s, and away
+        x = np.concatenate([[0.0], np.cumsum(0.5 * (v[1:] + v[:-1]) / fs)])
+        keep = x <= 300.0
+        x, v = x[keep], v[keep]
+        zf = envelope(elev, DX, params.tyre_base_m, x + params.wheelbase_m)
+        zr = envelope(elev, DX, params.tyre_base_m, x)
+        acc = HalfBusBank(fs, [params]).process(zf[None], zr[None])[0] + rng.normal(0.0, 0.02, x.size)
+        s = (x >= 30.0) & (x <= 150.0)
+        r = reconstruct_iri(acc[s], fs, v[s], 60.0, 130.0, NOMINAL, x0_m=float(x[s][0]), seat_ahead_m=1.0,
+                            wheelbase_m=5.9)
+        truth = iri_intervals(elev, DX, 70.0, start_index=int(round(60.0 / DX))).intervals[0].iri_m_per_km
+        errs.append(r.iri_m_per_km / truth - 1)
+    assert np.max(np.abs(errs)) <= 0.02, errs
