@@ -145,6 +145,13 @@ def _match(p: Any, truth: dict[tuple[str, str], list[dict[str, float]]]) -> dict
     return best
 
 
+def _store_gains(store: Any) -> dict[str, Any]:
+    """bus → its fleet gain (`pipeline.passes.aggregate.BusGain`) from the store's per-bus table;
+    empty for a store without one (every gain 1)."""
+    from busride.pipeline.passes.fleet import bus_gain
+    return {b.bus_id: bus_gain(b) for b in store.buses()} if hasattr(store, "buses") else {}
+
+
 def _stats(rows: list[dict[str, Any]], name: str) -> dict[str, Any]:
     """median / p90 |error|, bias, Spearman ρ, LTA class agreement and 90 % interval coverage."""
     nan = float("nan")
@@ -173,7 +180,9 @@ def estimator_comparison(store: Any, truth_dir: str | Path, table: CalibrationTa
     ``min_passes`` such passes; default the store's min_passes) with a known true IRI. Per row
     and segment: the median over those passes and the 90 % interval of
     `pipeline.passes.aggregate.segment_interval` (the map's own rule, for the segment's length; no
-    calibration or gain term: the rows read the raw passes with a model table of no stated SE). ``ratio_model`` is the stored
+    calibration or gain SE term: a model table of no stated SE). Every row that reads the bus's
+    sensor (BRI, the ratio, the reconstruction) has the bus's fleet gain of the store divided out, as
+    the map divides it (docs/calibration.md §Fleet cross-calibration). ``ratio_model`` is the stored
     ratio IRI (the table the pipeline used), or ``table`` re-applied when given; the oracle maps
     the simulator's true BRI at its true speed through ``table``, or without one through the b1
     each stored pass implies (BRI / ratio IRI, at the pipeline's speed)."""
@@ -187,6 +196,7 @@ def estimator_comparison(store: Any, truth_dir: str | Path, table: CalibrationTa
     lengths = {s.segment_id: float(s.length_m) for s in store.segments()}
     paper, model = RatioEstimator(PAPER_TABLE8), RatioEstimator(table) if table is not None else None
     usable = store.passes(usable_only=True)
+    gains = _store_gains(store)
     excluded = {"no_reconstruction": 0, "no_truth_pass": 0}
     per_seg: dict[str, dict[str, list[tuple[float, float]]]] = {}
     for p in usable:
@@ -197,14 +207,16 @@ def estimator_comparison(store: Any, truth_dir: str | Path, table: CalibrationTa
         if tp is None:
             excluded["no_truth_pass"] += 1
             continue
-        sig = PassSignal(p.bri_m_s2, p.speed_kmh, p.speed_sd_kmh)
-        ratio = model.estimate(sig) if model is not None else (p.iri_ratio_m_per_km, p.iri_ratio_sigma)
+        # the bus's sensor gain divided out, as the map does (linear in gain: BRI, ratio, reconstruction)
+        g = float(gains[p.bus_id].at(np.array([p.t_enter_ns]))[0]) if p.bus_id in gains else 1.0
+        sig = PassSignal(p.bri_m_s2 / g, p.speed_kmh, p.speed_sd_kmh)
+        ratio = model.estimate(sig) if model is not None else (p.iri_ratio_m_per_km / g, p.iri_ratio_sigma / g)
         if model is not None:
             oracle = model.estimate(PassSignal(tp["bri"], tp["speed_kmh"], tp["speed_sd_kmh"]))
         else:   # the b1 the stored pass was read with, applied to the true BRI
             k = p.iri_ratio_m_per_km / p.bri_m_s2 if p.bri_m_s2 > 0 else float("nan")
             oracle = (tp["bri"] * k, tp["bri"] * k * p.iri_ratio_sigma / p.iri_ratio_m_per_km)
-        vals = {"reconstruction": (p.iri_reconstruction_m_per_km, p.iri_reconstruction_sigma), "ratio_model": tuple(ratio),
+        vals = {"reconstruction": (p.iri_reconstruction_m_per_km / g, p.iri_reconstruction_sigma / g), "ratio_model": tuple(ratio),
                 "ratio_table8": tuple(paper.estimate(sig)), "oracle_true_bri": tuple(oracle)}
         if not all(math.isfinite(v[0]) for v in vals.values()):
             excluded.setdefault("ratio_not_finite", 0)

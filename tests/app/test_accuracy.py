@@ -122,6 +122,7 @@ def _store_and_truth(tmp_path, truth_dir):
 
 def test_every_row_on_the_same_segments_and_passes(tmp_path, truth_dir):
     from busride.pipeline.passes.aggregate import _z
+    from busride.pipeline.science.recon_error import reconstruction_shared_rel
     with _store_and_truth(tmp_path, truth_dir) as st:
         cmp = accuracy.estimator_comparison(st, truth_dir, TABLE, min_passes=3)
     assert cmp["segments_compared"] == 2 and [r["segment_id"] for r in cmp["segments"]] == ["A", "C"]
@@ -135,8 +136,8 @@ def test_every_row_on_the_same_segments_and_passes(tmp_path, truth_dir):
     assert a["ratio_table8"]["iri_m_per_km"] == pytest.approx(0.44 / 0.14)
     assert a["oracle_true_bri"]["iri_m_per_km"] == pytest.approx(2.0)
     # its 90 % interval, in log IRI: MAD of (−0.05, 0.15, −0.25, 0.05) = 0.1 → s = 0.1483, SE = 1.2533·s/2, relative
-    # to 2.05; the shared quarter of the passes' relative σ (5 % → 1.25 %) stays
-    half = _z(0.90) * math.hypot(1.2533 * 0.1 / 0.6744897501960817 / 2 / 2.05, 0.25 * 0.05)
+    # to 2.05; the reconstruction's shared error measured for 100 m stays
+    half = _z(0.90) * math.hypot(1.2533 * 0.1 / 0.6744897501960817 / 2 / 2.05, reconstruction_shared_rel(100.0))
     assert (a["reconstruction"]["lo90"], a["reconstruction"]["hi90"]) == (pytest.approx(2.05 * math.exp(-half)),
                                                                           pytest.approx(2.05 * math.exp(half)))
     e = cmp["estimators"]
@@ -145,12 +146,33 @@ def test_every_row_on_the_same_segments_and_passes(tmp_path, truth_dir):
     assert e["ratio_model"]["median_abs_err"] == pytest.approx(0.05)
     assert e["oracle_true_bri"]["median_abs_err"] == pytest.approx(0.0, abs=1e-12)
     assert e["oracle_true_bri"]["interval_coverage_90"] == 1.0
-    # C's reconstruction interval (5.0 · exp(± 1.645 · 0.25 · 5 %)) misses 4.0; A's holds 2.0
+    # C's reconstruction interval (5.0 · exp(± 1.645 · the 60 m shared error)) misses 4.0; A's holds 2.0
     assert e["reconstruction"]["interval_coverage_90"] == 0.5
     assert all(v["segments"] == 2 for v in e.values())
     assert cmp["strata"]["length_lt_80m"]["segments"] == 1 and cmp["strata"]["length_ge_80m"]["segments"] == 1
     assert cmp["strata"]["length_lt_80m"]["estimators"]["reconstruction"]["median_abs_err"] == pytest.approx(0.25)
     assert cmp["strata"]["passes_lt_5"]["segments"] == 2
+
+
+def test_the_rows_divide_each_bus_s_fleet_gain_out_as_the_map_does(tmp_path, truth_dir):
+    """bus0 reads 25 % high (gain 1.25): its reconstruction, BRI and ratio are divided by it; bus1 has a
+    drift step after its pass (gain_before 0.5 applies to it, 2.0 after); the oracle's true BRI is not."""
+    from busride.storage.segments.model import BusRecord
+    with _store_and_truth(tmp_path, truth_dir) as st:
+        plain = accuracy.estimator_comparison(st, truth_dir, TABLE, min_passes=3)
+        st.replace_buses([BusRecord("bus0", gain=1.25, updated_at=1.0),
+                          BusRecord("bus1", gain=2.0, drift_alarm=True, drift_at_ns=T0 + 10**12, gain_before=0.5,
+                                    updated_at=1.0)])
+        cmp = accuracy.estimator_comparison(st, truth_dir, TABLE, min_passes=3)
+    a0, a = plain["segments"][0], cmp["segments"][0]
+    # A's reconstruction passes 2.0/1.25, 2.2/0.5, 1.8, 2.1 → median of 1.6, 4.4, 1.8, 2.1 = 1.95
+    assert a0["reconstruction"]["iri_m_per_km"] == pytest.approx(2.05)
+    assert a["reconstruction"]["iri_m_per_km"] == pytest.approx(1.95)
+    # the ratio: BRI 0.44 / gain through TABLE (2.2 / 1.25 = 1.76, 2.2 / 0.5 = 4.4, 2.2, 2.2): median 2.2 still,
+    # but the passes now scatter (they agreed exactly before), so its interval widens
+    assert a["ratio_model"]["iri_m_per_km"] == pytest.approx(2.2)
+    assert a["ratio_model"]["hi90"] > a0["ratio_model"]["hi90"] * 1.01
+    assert a["oracle_true_bri"]["iri_m_per_km"] == a0["oracle_true_bri"]["iri_m_per_km"] == pytest.approx(2.0)
 
 
 def test_without_a_table_the_oracle_uses_each_passs_own_b1(tmp_path, truth_dir):
