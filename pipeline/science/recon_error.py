@@ -43,9 +43,12 @@ def simulate_segments(length_m: float, *, segments: int = 80, passes: int = 5, c
                       waviness: tuple[float, float] = (1.8, 3.0), tolerance: float = 0.05,
                       speeds_kmh: tuple[float, float] = (15.0, 50.0), noise_m_s2: float = 0.02, fs_hz: float = 400.0,
                       dx_m: float = 0.05, seed: int | np.random.Generator = 0,
-                      model_rel: float = 0.034) -> list[tuple[float, np.ndarray, np.ndarray]]:
-    """Per simulated segment: (true IRI, the passes' reconstructed IRI, their 1 σ) — the passes the
-    reconstruction could read. ``model_rel``: the bus-model term of σ the estimator is told."""
+                      model_rel: float = 0.034,
+                      buses: int = 0) -> list[tuple[float, np.ndarray, np.ndarray, np.ndarray]]:
+    """Per simulated segment: (true IRI, the passes' reconstructed IRI, their 1 σ, their bus index)
+    — the passes the reconstruction could read. ``model_rel``: the bus-model term of σ the
+    estimator is told. ``buses``: 0 — every pass by its own bus; k — the segment's passes shared
+    round-robin by k buses (a route's few buses drive all of a segment's passes)."""
     rng = np.random.default_rng(seed)
     lo, hi = iso8608.gd_range(class_range)
     nominal = QuarterBusParams.paper()
@@ -58,10 +61,12 @@ def simulate_segments(length_m: float, *, segments: int = 80, passes: int = 5, c
         elev = iso8608.generate_profile(length, dx_m, gd_n0=gd, waviness=float(rng.uniform(*waviness)), seed=rng)
         rs, pos = rectified_slope(elev, dx_m)
         true = 1000.0 * float(bin_means(rs, pos, np.array([a, a + L]))[0][0])
-        est, sig = [], []
-        for _ in range(passes):
-            bus = replace(nominal, **{k: getattr(nominal, k) * rng.uniform(1 - tolerance, 1 + tolerance)
-                                      for k in QUARTER_NAMES})
+        est, sig, who = [], [], []
+        fleet = [replace(nominal, **{k: getattr(nominal, k) * rng.uniform(1 - tolerance, 1 + tolerance)
+                                     for k in QUARTER_NAMES}) for _ in range(buses)]
+        for j in range(passes):
+            bus = fleet[j % buses] if buses else replace(
+                nominal, **{k: getattr(nominal, k) * rng.uniform(1 - tolerance, 1 + tolerance) for k in QUARTER_NAMES})
             v = rng.uniform(*speeds_kmh) / 3.6
             x = v * np.arange(int((length - 1.0) / v * fs_hz)) / fs_hz
             acc = seat_acceleration_at(elev, dx_m, x, fs_hz, bus) + rng.normal(0.0, noise_m_s2, x.size)
@@ -73,8 +78,9 @@ def simulate_segments(length_m: float, *, segments: int = 80, passes: int = 5, c
                 continue
             est.append(r.iri_m_per_km)
             sig.append(r.sigma_m_per_km)
+            who.append(j % buses if buses else j)
         if est:
-            out.append((true, np.array(est), np.array(sig)))
+            out.append((true, np.array(est), np.array(sig), np.array(who)))
     return out
 
 
@@ -87,8 +93,8 @@ def measure_reconstruction_shared_error(lengths_m: Sequence[float] = (25.0, 50.0
     out: dict[float, dict[str, float]] = {}
     for L in lengths_m:
         segs = simulate_segments(L, seed=rng, **kw)
-        m = np.array([np.mean(np.log(e / t)) for t, e, _ in segs])
-        per_pass = np.concatenate([np.log(e / t) for t, e, _ in segs])
+        m = np.array([np.mean(np.log(e / t)) for t, e, _, _ in segs])
+        per_pass = np.concatenate([np.log(e / t) for t, e, _, _ in segs])
         out[float(L)] = {"shared": float(np.sqrt(np.mean(m ** 2))), "bias": float(m.mean()),
                          "per_pass": float(np.std(per_pass, ddof=1)), "segments": float(m.size)}
     return out

@@ -25,11 +25,21 @@ def test_the_segment_interval_covers_the_truth_90_percent_of_the_time_on_an_inde
     map's rule holds the true IRI for 0.85–0.95 of segments (60 segments: ± 0.04 sampling error)."""
     segs = simulate_segments(100.0, segments=60, seed=11)
     hit = []
-    for true, est, sig in segs:
+    for true, est, sig, _ in segs:
         _, lo, hi, _ = segment_interval(est, sig, "reconstruction", length_m=100.0)
         hit.append(lo <= true <= hi)
     assert len(segs) >= 55
     assert 0.82 <= float(np.mean(hit)) <= 0.98
+
+
+def test_the_interval_holds_when_a_few_buses_drive_all_of_a_segment_s_passes():
+    """A route's two buses drive all eight passes of a segment, so each bus's model error is in four
+    of them: the measured shared error and the passes' scatter still hold the truth for 0.82–0.98
+    of 60 segments (measured 0.93 on this draw) — for buses within ±5 % of the model."""
+    segs = simulate_segments(100.0, segments=60, passes=8, buses=2, seed=13)
+    hit = [lo <= true <= hi for true, est, sig, _ in segs
+           for _, lo, hi, _ in [segment_interval(est, sig, "reconstruction", length_m=100.0)]]
+    assert len(segs) >= 55 and 0.82 <= float(np.mean(hit)) <= 0.98
 
 
 def test_interpolation_between_lengths():
