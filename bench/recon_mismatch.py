@@ -21,10 +21,11 @@ tolerance of `estimators.ReconstructionEstimator`) and compares with the golden 
 * ``speed_wander``  quarter-bus, speed ±8 % sinusoidal wander (a 60 m period) instead of constant
 * ``gain_0.90``     quarter-bus, sensor gain 0.90 (raw, not divided by the bus's gain)
 * ``truth_restart`` quarter-bus; the truth is the golden car restarted at the segment start
-                    (edge/sim/truth.py restarts it at each *section* start: the first segment of a section)
+                    (edge/sim/truth.py did so at each *section* start until issue 14's recon work; its
+                    truth is now the continuous run along the bus's road, as the other rows' here)
 * ``junction``      quarter-bus; the segment starts a section: the 150 m before it is another, independent
                     class-B section joined continuously (edge/sim/roads.py), the truth restarted at the
-                    junction (edge/sim/truth.py), while the bus's record runs across it
+                    junction (the former edge/sim/truth.py convention), while the bus's record runs across it
 * ``junction_rough`` the same with a class-D section before a class-B one (a rough section's neighbour)
 * ``junction_smooth`` a class-A section before a class-C one
 * ``realistic``     half-bus ±5 %, waviness 1.8–3.0, wander ±8 % together (gains excluded)
