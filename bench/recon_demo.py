@@ -40,19 +40,6 @@ from busride.edge.sim import truth as _truth
 LEAD, TRAIL = 30.0, 20.0
 
 
-def path_profile(sim: FleetSim, it, s0: float, s1: float, dx: float) -> np.ndarray:
-    """Elevation along the itinerary at s0, s0 + dx, … ≤ s1 (sections joined as the bus drives them)."""
-    s = np.arange(s0, s1 + 1e-9, dx)
-    k, c = it.locate(s)
-    z = np.empty(s.shape)
-    bounds = np.flatnonzero(np.diff(k)) + 1
-    for a, b in zip(np.r_[0, bounds], np.r_[bounds, k.size]):
-        sec = sim.network.sections[it.pieces[k[a]].section_id]
-        surf = sim.surface.section(sec.section_id, sec.length_m)
-        z[a:b] = np.interp(c[a:b], np.arange(surf.elev_m.size) * surf.dx_m, surf.elev_m)
-    return z
-
-
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--duration", type=float, default=3600.0)
@@ -129,7 +116,7 @@ def main(argv: list[str] | None = None) -> int:
                     row[f"recon_{name}"] = row[f"sigma_{name}"] = row[f"band_frac_{name}"] = math.nan
             # truth along the bus's own path, the golden car started 60 m before the segment
             dx = 0.025
-            z = path_profile(sim, bus.itinerary, s_in_true - 60.0, s_in_true + seg_len + 1.0, dx)
+            z = sim.path_elevation(bus.itinerary, np.arange(s_in_true - 60.0, s_in_true + seg_len + 1.0 + 1e-9, dx))
             rs, pos = rectified_slope(z, dx)
             pos = pos + s_in_true - 60.0
             sel = (pos >= s_in_true) & (pos < s_in_true + seg_len)

@@ -323,9 +323,9 @@ class FleetSim:
     def _pass_iri(self, bus: BusPlan, t_enter_s: float, length_m: float) -> float:
         """The pass's true IRI: the golden car continuously along the bus's own road (truth.path_iri)."""
         s_in = float(bus.profile.at(np.array([t_enter_s]))[0][0])
-        return _truth.path_iri(lambda s: self._path_elevation(bus.itinerary, s), s_in, s_in + length_m)
+        return _truth.path_iri(lambda s: self.path_elevation(bus.itinerary, s), s_in, s_in + length_m)
 
-    def _path_elevation(self, it: Itinerary, s: np.ndarray) -> np.ndarray:
+    def path_elevation(self, it: Itinerary, s: np.ndarray) -> np.ndarray:
         """Hidden road elevation at itinerary distances s (non-decreasing; sections joined as driven)."""
         k, c = it.locate(s)
         z = np.empty(s.shape)

@@ -274,17 +274,22 @@ class CrossingTracker:
         if entered:
             self._close_counts(b)
             self.state.due[b] = min(int(self.state.due[b]), idx + H_AFTER + 1)
+        self._enter(ch, entered, s0, idx)
+        self.state.s[b] = s0 + max(total, 0.0)
+        self.state.sec[b], self.state.off[b] = ns, no
+        self.state.cur_seg[b] = int(seg.sec_seg0[ns]) + seg.cur_k(ns, no)
+        self._push_one(b, t)
+        return []
+
+    @staticmethod
+    def _enter(ch: list, entered: list[tuple[int, float]], s0: float, idx: int) -> None:
+        """Close the chain's open record at each boundary (segment, distance past s0) and open the next."""
         for sg, d in entered:
             bd = _Boundary(s0 + d, idx)
             ch[-1].exit = bd
             ch[-1].complete_out = True
             ch[-1].s_out = s0 + d
             ch.append(_Rec(sg, bd, True, s0 + d))
-        self.state.s[b] = s0 + max(total, 0.0)
-        self.state.sec[b], self.state.off[b] = ns, no
-        self.state.cur_seg[b] = int(seg.sec_seg0[ns]) + seg.cur_k(ns, no)
-        self._push_one(b, t)
-        return []
 
     def _push_one(self, b: int, t: float) -> None:
         pos = int(self.state.count[b]) % W
@@ -314,12 +319,7 @@ class CrossingTracker:
         entered = [(int(seg.sec_seg0[ps] + k), seg.bin_edge(ps, k) - po)
                    for k in range(int(seg.cur_k(ps, po)) + 1, int(seg.sec_nbins[ps]))]
         entered.append((-1, float(seg.sec_length[ps]) - po))  # the node; the next segment is the branch's
-        for sg, d in entered:
-            bd = _Boundary(s0 + d, idx)
-            ch[-1].exit = bd
-            ch[-1].complete_out = True
-            ch[-1].s_out = s0 + d
-            ch.append(_Rec(sg, bd, True, s0 + d))
+        self._enter(ch, entered, s0, idx)
         s_node = s0 + float(seg.sec_length[ps]) - po
         st.s[b] = s_node + max(ds, 0.0)
         st.off[b] = float(seg.sec_length[ps])
