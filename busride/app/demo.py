@@ -52,6 +52,7 @@ class DemoOptions:
     scenario: str = "default"              # the simulated city: default | realistic (docs/simulator.md)
     sensor_gain_spread: float | None = None   # None: the scenario's (0, or 0.10 realistic)
     drifts: tuple | None = None            # busride.edge.sim.sensor.Drift steps; None: the scenario's
+    faults: tuple | None = None            # busride.edge.sim.faults.Fault: injected sensor faults
     fleet_gains: bool = True               # cross-calibrate the buses at the end (docs/calibration.md)
     estimator: str = "reconstruction"      # the map's IRI per pass (docs/estimators.md); both are stored
 
@@ -176,7 +177,8 @@ def run_demo(opts: DemoOptions, say: Callable[[str], None] = print, stop: Any = 
     start_ns = opts.start_ns if opts.start_ns is not None else (time.time_ns() - int((opts.duration_s + 120) * 1e9)) // 10**9 * 10**9
     params = SimParams(n_buses=opts.buses, duration_s=opts.duration_s, seed=opts.seed, rate_hz=opts.rate_hz,
                        fleet=FLEET, epoch_ns=start_ns)
-    params = apply_scenario(params, opts.scenario, sensor_gain_spread=opts.sensor_gain_spread, drifts=opts.drifts)
+    params = apply_scenario(params, opts.scenario, sensor_gain_spread=opts.sensor_gain_spread, drifts=opts.drifts,
+                            faults=opts.faults)
     sim = FleetSim(sim_net, routes, params=params, time_scale=0.0)
     say(f"  network: Serangoon Gardens OSM extract (© OpenStreetMap contributors, ODbL), {len(network.segments().seg_id)} segments; "
         f"routes: {', '.join(r.name for r in sim.routes)} (LTA DataMall)")

@@ -65,6 +65,8 @@ def short_status(s: dict[str, Any]) -> dict[str, Any]:
         out["ingest"]["gaps"] = s["ingest"]["gaps"]
     if "pipeline" in s:
         out["pipeline"] = {k: s["pipeline"][k] for k in ("messages", "passes", "lag_s")}
+        if s["pipeline"].get("sensor_health"):   # buses whose sensor the samples flag (docs/calibration.md)
+            out["pipeline"]["sensor_health"] = s["pipeline"]["sensor_health"]
     if "publisher" in s:
         out["publisher"] = {k: s["publisher"][k] for k in ("passes", "unconfirmed", "resent")}
     if "aggregator" in s:

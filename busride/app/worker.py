@@ -168,6 +168,7 @@ class Worker:
             lag = (time.time_ns() - self.last_event_t_ns) / 1e9 if self.last_event_t_ns else None
             s["pipeline"] = dict(self.stage.stats, replayed=self.replayed,
                                  last_event_time_ns=self.last_event_t_ns, lag_s=None if lag is None else round(lag, 3))
+            s["pipeline"]["sensor_health"] = self.stage.health.unhealthy()   # {bus: flags}, docs/calibration.md
         if self.ingest is not None or self.stage is not None:
             s["timing"] = self.times.snapshot()
         if self.publisher is not None:

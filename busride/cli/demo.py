@@ -82,7 +82,7 @@ def _cmd_demo(args: argparse.Namespace) -> int:
                        rate_hz=args.rate, start_ns=start_ns, calibration_profiles=args.calibration_profiles,
                        progress=not args.no_progress and sys.stderr.isatty(), zenoh_config=args.zenoh_config, certs=args.certs,
                        store=args.store, scenario=scenario["scenario"],
-                       sensor_gain_spread=scenario["sensor_gain_spread"], drifts=scenario["drifts"],
+                       sensor_gain_spread=scenario["sensor_gain_spread"], drifts=scenario["drifts"], faults=scenario["faults"],
                        fleet_gains=not args.no_fleet_gains,
                        estimator=args.estimator)
     from busride.core.signals import StopSignals

@@ -20,6 +20,10 @@ def add_scenario_options(p: argparse.ArgumentParser | argparse._ArgumentGroup) -
     p.add_argument("--drift", action="append", default=None, metavar="BUS@T:±P%",
                    help="a step in bus BUS's sensor gain at T seconds from the start, e.g. bus003@600:+30%% "
                         "(repeatable, one per bus; 'none' = no drifting bus, overriding the realistic scenario's)")
+    p.add_argument("--fault", action="append", default=None, metavar="BUS:KIND@VALUE",
+                   help="inject a sensor fault into bus BUS: clip@A (full scale ±A m/s²), resonance@F (a loose mount "
+                        "resonating at F Hz), jitter@PCT (chunk times off by PCT %% of a chunk, RMS), dropout@PCT "
+                        "(PCT %% of chunks lost); repeatable, one of each kind per bus (docs/simulator.md)")
 
 
 def scenario_args(args: argparse.Namespace, n_buses: int, duration_s: float, prefix: str = "bus") -> dict:
@@ -36,6 +40,12 @@ def scenario_args(args: argparse.Namespace, n_buses: int, duration_s: float, pre
                 raise ValueError("--drift none cannot be combined with other --drift options")
             drifts = tuple(parse_drift(t) for t in texts)
             check_drifts(drifts, [f"{prefix}{i:03d}" for i in range(n_buses)], duration_s)
+        faults = None
+        if getattr(args, "fault", None):
+            from busride.edge.sim.faults import check_faults, parse_fault
+
+            faults = tuple(parse_fault(t) for t in args.fault)
+            check_faults(faults, [f"{prefix}{i:03d}" for i in range(n_buses)], float(getattr(args, "rate", 750.0)))
     except ValueError as exc:
         raise UserError(str(exc)) from None
-    return {"scenario": args.scenario, "sensor_gain_spread": args.sensor_gain_spread, "drifts": drifts}
+    return {"scenario": args.scenario, "sensor_gain_spread": args.sensor_gain_spread, "drifts": drifts, "faults": faults}

@@ -26,6 +26,7 @@ from busride.edge.sim.bus import SeatBank, oversample_factor, tyre_input
 from busride.edge.sim.checks import check_basic
 from busride.edge.sim.halfbus import HalfBusBank, HalfBusParams, axle_inputs, draw_bus
 from busride.edge.sim.sensor import Drift, bus_gains, check_drifts, check_gain_spread, gain_at
+from busride.edge.sim.faults import Fault, FaultBank, check_faults, faults_text
 from busride.edge.sim.gps import BusClock, GpsParams, GpsTrack, simulate_track
 from busride.edge.sim.network import SimNetwork, from_pipeline_network, grid_pipeline
 from busride.edge.sim.paths import grid_loops, load_routes, random_routes
@@ -79,6 +80,7 @@ class SimParams:
     half_bus: HalfBusParams = field(default_factory=HalfBusParams)   # the nominal half-bus
     sensor_gain_spread: float = 0.0        # each bus's sensor gain uniform within 1 ± this
     drifts: tuple[Drift, ...] = ()         # steps in a bus's gain
+    faults: tuple[Fault, ...] = ()         # injected sensor faults (edge/sim/faults.py)
 
     def check(self) -> None:
         check_basic(self.n_buses, self.duration_s, self.rate_hz, self.chunk_s, self.block_s, self.noise_mps2)
@@ -92,6 +94,7 @@ class SimParams:
             raise ValueError(f"bus parameter spread must be in [0, 0.5), got {self.bus_param_spread}")
         check_gain_spread(self.sensor_gain_spread)
         check_drifts(tuple(self.drifts), self.all_bus_ids(), self.duration_s)
+        check_faults(tuple(self.faults), self.all_bus_ids(), self.rate_hz)
 
     def all_bus_ids(self) -> list[str]:
         return list(self.bus_ids) if self.bus_ids else [f"{self.bus_prefix}{i:03d}" for i in range(self.n_buses)]
@@ -222,6 +225,7 @@ class FleetSim:
             from busride.pipeline.science.wk import WkFilter
             wk = WkFilter(self.fs_out, nb)
         steady = [g == 1.0 and d is None for g, d in zip(self.gains, self.drifts)]
+        faults = FaultBank(tuple(p.faults), [b.bus_id for b in self.buses], self.fs_out, p.seed)
         n_chunk = int(round(p.chunk_s * self.fs_out))
         n_block_out = int(round(p.block_s * self.fs_out))
         n_total = int(np.floor(p.duration_s * self.fs_out + 1e-9))
@@ -250,10 +254,19 @@ class FleetSim:
                 seat = acc[b]
                 if not steady[b]:   # the sensor's gain scales the seat's motion (not the truth, not g, not noise)
                     seat = seat * gain_at(self.gains[b], self.drifts[b], (k0 + np.arange(n_out)) / rates[b])
+                if faults:   # injected sensor faults: a mount resonance, then the sensor's full scale
+                    seat = faults.mount(b, seat)
                 sig = (seat + noise + (G0 if p.gravity else 0.0)).astype(np.float32)
+                if faults:
+                    sig = faults.saturate(b, sig)
                 for j in range(0, n_out, n_chunk):
                     kc = k0 + j
                     t0_ns = p.epoch_ns + int(round(bus.clock.offset_s * 1e9)) + (kc * 10**9) // int(self.fs_out)
+                    if faults:   # a lost chunk, a jittery header time
+                        sent, dt_ns = faults.chunk(b, kc // n_chunk, p.chunk_s)
+                        if not sent:
+                            continue
+                        t0_ns += dt_ns
                     rec = AccelChunk(bus.bus_id, t0_ns, self.fs_out, sig[j:j + n_chunk].copy(), p.gravity)
                     out.append(((kc + min(n_chunk, n_out - j)) / rates[b], 0, b, rec))
                 t_end = (k0 + n_out) / rates[b]
@@ -358,6 +371,7 @@ class FleetSim:
         m: Any = self.bus_models[i] if self.bus_models is not None else self.params.quarter_bus
         for name, col in BUS_MODEL_COLUMNS:
             row[col] = getattr(m, name, "")
+        row["faults"] = faults_text(tuple(self.params.faults), self.buses[i].bus_id)   # additive, last
         return row
 
     def write_truth(self, directory: str | Path) -> Path:

@@ -37,7 +37,7 @@ def default_drift(params: SimParams) -> Drift:
 
 
 def apply_scenario(params: SimParams, scenario: str = "default", *, sensor_gain_spread: float | None = None,
-                   drifts: tuple[Drift, ...] | None = None) -> SimParams:
+                   drifts: tuple[Drift, ...] | None = None, faults: tuple | None = None) -> SimParams:
     """``params`` with the scenario's settings; an explicit spread / drifts override its defaults."""
     if scenario not in SCENARIOS:
         raise ValueError(f"--scenario must be one of {', '.join(SCENARIOS)}, got {scenario!r}")
@@ -52,4 +52,6 @@ def apply_scenario(params: SimParams, scenario: str = "default", *, sensor_gain_
         params = replace(params, sensor_gain_spread=float(sensor_gain_spread))
     if drifts is not None:
         params = replace(params, drifts=tuple(drifts))
+    if faults:   # injected sensor faults (edge/sim/faults.py), in any scenario
+        params = replace(params, faults=tuple(faults))
     return params

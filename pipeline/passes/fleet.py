@@ -26,6 +26,7 @@ import numpy as np
 from busride.pipeline.passes.aggregate import BusGain, Summarizer
 from busride.pipeline.science.drift import DEFAULT_H, DEFAULT_K, DEFAULT_WARMUP, cusum
 from busride.pipeline.science.fleet_gains import fit_fleet_gains
+from busride.pipeline.passes.sensor_health import SAMPLE_FLAGS
 from busride.storage.segments import BusRecord
 
 log = logging.getLogger(__name__)
@@ -198,11 +199,32 @@ def calibrate_fleet(store: Any, summarizer: Summarizer | None = None, *, anchor_
                 float(fit.gain[before]) if before is not None and fit.shared_segments[before] >= min_shared else float("nan")))
     for b in sorted(set(health) - {r.bus_id for r in records}):   # buses with flagged passes only
         records.append(BusRecord(b, 1.0, health=tuple(sorted(health[b] + ("few_shared_segments",)))))
+    records = _keep_sensor_flags(store, records)
     store.replace_buses(records)
     n = 0
     if recompute:
         n = recompute_aggregates(store, summarizer or Summarizer(), gains={r.bus_id: bus_gain(r) for r in records})
     return FleetReport(records, sigma, n, alarms)
+
+
+def _keep_sensor_flags(store: Any, records: list[BusRecord]) -> list[BusRecord]:
+    """The table's sensor-health flags from the samples (`sensor_health.SAMPLE_FLAGS`: the
+    pipeline stage merges them in as it judges them) carried into the recomputed rows, read just
+    before the table is replaced; a bus with such flags and no usable pass keeps a row of its own."""
+    from dataclasses import replace
+
+    kept = {b.bus_id: tuple(f for f in b.health if f in SAMPLE_FLAGS) for b in store.buses()}
+    kept = {b: f for b, f in kept.items() if f}
+    out = [replace(r, health=tuple(sorted(set(r.health) | set(kept.get(r.bus_id, ()))))) for r in records]
+    have = {r.bus_id for r in records}
+    out += [BusRecord(b, 1.0, health=f) for b, f in sorted(kept.items()) if b not in have]
+    return sorted(out, key=lambda r: r.bus_id)
+
+
+def store_sensor_health(store: Any, flags: dict[str, tuple[str, ...]]) -> None:
+    """The stage's sensor-health flags of these buses into the per-bus table (their other flags kept)."""
+    if hasattr(store, "merge_bus_health"):
+        store.merge_bus_health(flags, SAMPLE_FLAGS)
 
 
 def recompute_aggregates(store: Any, summarizer: Summarizer, gains: dict[str, BusGain] | None = None,

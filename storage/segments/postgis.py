@@ -32,7 +32,7 @@ import logging
 import math
 import time
 from dataclasses import dataclass, fields
-from typing import Any, Callable, Iterable, TypeVar
+from typing import Any, Callable, Iterable, Mapping, Sequence, TypeVar
 
 from busride.storage.segments.model import BUS_COLUMNS, PASS_COLUMNS, PASS_KEY, AggregateRecord, BusRecord, PassRecord, SegmentRecord
 from busride.storage.segments.pgschema import MIGRATIONS, SCHEMA_VERSION, migrate
@@ -400,6 +400,27 @@ class PostgisStore:
 
         self._run(tx)
         return len(ids)
+
+    def merge_bus_health(self, health: Mapping[str, Sequence[str]], kinds: Sequence[str]) -> None:
+        """For each bus of ``health``: its flags of ``kinds`` become the given ones, its other flags
+        stay; a bus not in the table gets a row of its own (gain 1). One transaction, rows locked."""
+        kind = set(kinds)
+        now = self._clock()
+
+        def tx(c: Any) -> None:
+            for bus, flags in sorted(health.items()):
+                row = c.execute("SELECT health FROM buses WHERE bus_id = %s FOR UPDATE", (bus,)).fetchone()
+                new = sorted({f for f in (row[0] or () if row else ()) if f not in kind} | set(flags))
+                if row is None:
+                    b = BusRecord(bus)
+                    c.execute(f"INSERT INTO buses ({','.join(BUS_COLUMNS)}) VALUES ({','.join(['%s'] * len(BUS_COLUMNS))}) "
+                              "ON CONFLICT (bus_id) DO UPDATE SET health = EXCLUDED.health, updated_at = EXCLUDED.updated_at",
+                              (bus, _num(b.gain), _num(b.gain_ci_low), _num(b.gain_ci_high), 0, 0, False, None, new,
+                               _num(b.gain_before), now))
+                else:
+                    c.execute("UPDATE buses SET health = %s, updated_at = %s WHERE bus_id = %s", (new, now, bus))
+
+        self._run(tx)
 
     def buses(self) -> list[BusRecord]:
         """The per-bus table, by bus id (empty until a fleet calibration ran)."""

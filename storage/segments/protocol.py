@@ -3,7 +3,7 @@
 
 from __future__ import annotations
 
-from typing import Any, Callable, Iterable, Protocol
+from typing import Any, Callable, Iterable, Mapping, Protocol, Sequence
 
 from busride.storage.segments.model import AggregateRecord, BusRecord, PassRecord, SegmentRecord
 
@@ -29,6 +29,8 @@ class SegmentStoreProtocol(Protocol):
     # the per-bus table of the fleet cross-calibration (replaced whole; by bus id)
     def replace_buses(self, buses: Iterable[BusRecord]) -> None: ...
     def buses(self) -> list[BusRecord]: ...
+    # one kind of health flags per bus (the stage's sensor health), merged in atomically
+    def merge_bus_health(self, health: Mapping[str, Sequence[str]], kinds: Sequence[str]) -> None: ...
     # recompute segments' aggregates from all their stored passes (after new gains), atomically
     def recompute_segments(self, segment_ids: Iterable[str],
                            summarize: Callable[[str, list[PassRecord]], dict[str, Any]]) -> int: ...

@@ -18,7 +18,7 @@ import sqlite3
 import time
 from dataclasses import fields
 from pathlib import Path
-from typing import Any, Callable, Iterable
+from typing import Any, Callable, Iterable, Mapping, Sequence
 
 from busride.core.errors import UserError
 from busride.storage.segments.model import BUS_COLUMNS, PASS_COLUMNS, PASS_KEY, AggregateRecord, BusRecord, PassRecord, SegmentRecord
@@ -318,6 +318,23 @@ class SegmentStore:
         with self._tx():
             self._write_aggregates([AggregateRecord(sid, summarize(sid, self._passes_of(sid))) for sid in ids])
         return len(ids)
+
+    def merge_bus_health(self, health: Mapping[str, Sequence[str]], kinds: Sequence[str]) -> None:
+        """For each bus of ``health``: its flags of ``kinds`` become the given ones, its other flags
+        stay; a bus not in the table gets a row of its own (gain 1). One transaction."""
+        kind = set(kinds)
+        now = self._clock()
+        with self._tx():
+            for bus, flags in sorted(health.items()):
+                row = self._db.execute("SELECT health FROM buses WHERE bus_id = ?", (bus,)).fetchone()
+                new = tuple(sorted({f for f in (_split_flags(row[0]) if row else ()) if f not in kind} | set(flags)))
+                if row is None:
+                    b = BusRecord(bus, health=new)
+                    self._db.execute(f"INSERT INTO buses ({','.join(BUS_COLUMNS)}) VALUES ({','.join('?' * len(BUS_COLUMNS))})",
+                                     (b.bus_id, _num(b.gain), _num(b.gain_ci_low), _num(b.gain_ci_high), 0, 0, 0, None,
+                                      _join_flags(new), _num(b.gain_before), now))
+                else:
+                    self._db.execute("UPDATE buses SET health = ?, updated_at = ? WHERE bus_id = ?", (_join_flags(new), now, bus))
 
     def buses(self) -> list[BusRecord]:
         """The per-bus table, by bus id (empty until a fleet calibration ran)."""

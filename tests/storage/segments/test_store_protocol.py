@@ -253,6 +253,22 @@ def test_per_bus_table_is_replaced_whole_and_round_trips(backend):
     assert [b.bus_id for b in backend().buses()] == ["b3"]   # persisted
 
 
+def test_merge_bus_health_replaces_one_kind_of_flags_and_keeps_the_rest(backend):
+    from busride.storage.segments import BusRecord
+
+    st = backend(clock=lambda: 99.0)
+    st.replace_buses([BusRecord("b1", 1.08, 1.05, 1.11, 120, 40, False, None, ("clipping", "gps_poor"), float("nan"))])
+    st.merge_bus_health({"b1": ("mount_resonance",), "b2": ("rate_jitter",)}, kinds=("clipping", "mount_resonance", "rate_jitter"))
+    b1, b2 = st.buses()
+    assert b1.health == ("gps_poor", "mount_resonance")          # clipping cleared, gps_poor (another kind) kept
+    assert (b1.gain, b1.passes, b1.shared_segments) == (1.08, 120, 40)   # the rest of the row untouched
+    assert b2.bus_id == "b2" and b2.health == ("rate_jitter",) and b2.gain == 1.0 and b2.updated_at == 99.0
+    st.merge_bus_health({"b2": ()}, kinds=("rate_jitter",))
+    assert st.buses()[1].health == ()
+    st.close()
+    assert backend().buses()[0].health == ("gps_poor", "mount_resonance")   # persisted
+
+
 def test_recompute_segments_from_all_stored_passes(backend):
     st = backend()
     st.upsert_passes([_pass(t=1_000_000_000, iri=2.0), _pass(t=2_000_000_000, iri=4.0), _pass(seg="s2", iri=9.0)])
