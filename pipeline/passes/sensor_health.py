@@ -18,7 +18,11 @@ spectrum's bins and one frame's tail of samples), every step vectorised over the
   spectrum shape (the buses of the same rate this stage sees, each normalised by its median bin; at
   least MIN_FLEET of them): the log ratio minus its median over RESONANCE_WINDOW bins (≈ 22 Hz)
   removes what is broad (gain, route, speed); a loose mount's resonance (a few bins) stands out.
-  Flagged when the peak ratio in RESONANCE_BAND exceeds RESONANCE_RATIO. A spectrum against itself
+  Flagged when the peak ratio in RESONANCE_BAND exceeds RESONANCE_RATIO. The band starts at 7 Hz,
+  above the bus's own body (≈ 1.5 Hz) and seat (≈ 4–5 Hz) modes: they differ from bus to bus with its
+  parameters and look narrow at this resolution (a healthy bus of ±5 % parameters reached ×2.5 at
+  4.4 Hz). Chunks with clipped samples stay out of the spectrum (clipping's harmonics are not the
+  mount's). A spectrum against itself
   (its own median filter) does not work: the seat spectrum falls by four decades from 3 to 20 Hz,
   and a median filter follows a monotonic slope through a peak. A resonance is visible only where
   the seat moves more than the sensor's noise (in the simulator up to ≈ 18 Hz: it has no engine or
@@ -49,7 +53,7 @@ CLIP_SHARE = 1e-4          # share of samples at full scale above which ``clippi
 CLIP_RUN = 3               # equal consecutive values at the extreme that count as clipped (fixed: 3)
 RESONANCE_RATIO = 3.0      # narrow-peak ratio (PSD / median-filtered PSD) above which ``mount_resonance``
 RESONANCE_WINDOW = 15      # median filter width, bins
-RESONANCE_BAND = (3.0, 150.0)   # Hz searched (clipped to 0.45 × rate)
+RESONANCE_BAND = (7.0, 150.0)   # Hz searched (clipped to 0.45 × rate): above the bus's own body and seat modes
 NPERSEG = 512
 GPS_GAP_S = 5.0            # a gap: no fix for more than this …
 GPS_GAP_MAX_S = 120.0      # … and less than this (longer: a receiver switched off at a layover, not a fault)
@@ -212,8 +216,12 @@ class SensorHealth:
         nf = int(finite.sum())
         st.samples += nf
         st.missing += n - nf
-        st.clipped += _equal_runs_at_extreme(x if nf == n else x[finite])
-        self._spectrum(st, x if nf == n else np.where(finite, x, 0.0).astype(np.float32))
+        clipped = _equal_runs_at_extreme(x if nf == n else x[finite])
+        st.clipped += clipped
+        if clipped == 0:   # a clipped chunk's spectrum has the clipping's harmonics: not the mount's
+            self._spectrum(st, x if nf == n else np.where(finite, x, 0.0).astype(np.float32))
+        else:
+            st.tail = np.zeros(0, np.float32)
 
     def _spectrum(self, st: _Bus, x: np.ndarray) -> None:
         buf = np.concatenate((st.tail, x)) if st.tail.size else x

@@ -7,7 +7,7 @@ import pytest
 from scipy import signal
 
 from busride.edge.sim.faults import RESONANCE_ZETA, Fault, FaultBank, check_faults, faults_text, parse_fault
-from busride.edge.sim.fleet import FleetSim, SimParams
+from busride.edge.sim.fleet import FleetSim
 from busride.wire.records import AccelChunk
 
 
@@ -69,7 +69,7 @@ def test_mount_filter_is_the_base_excited_oscillator():
 
 
 def _chunks(faults: tuple = ()) -> dict[str, list[AccelChunk]]:
-    sim = FleetSim(n_buses=3, duration_s=120, seed=5, params=None, faults=faults)
+    sim = FleetSim(n_buses=3, duration_s=120, seed=5, faults=faults)
     out: dict[str, list[AccelChunk]] = {}
     for r in sim.records():
         if isinstance(r, AccelChunk):
