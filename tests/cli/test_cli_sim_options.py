@@ -48,3 +48,41 @@ def test_bad_options_are_one_clear_error(cli, tmp_path: Path, command: str, args
     r = cli(command, *base, *args)
     assert r.returncode == 2, r.stderr
     assert says in r.stderr and "Traceback" not in r.stderr
+
+
+@pytest.mark.parametrize("args, says", [
+    (["--fault", "bus001:clip"], "--fault 'bus001:clip': expected BUS:KIND@VALUE"),
+    (["--fault", "bus001:melt@3"], "unknown fault 'melt'"),
+    (["--fault", "bus009:clip@3"], "no bus 'bus009'"),
+    (["--fault", "bus001:jitter@1", "--fault", "bus001:jitter@2"], "a second jitter fault for bus001"),
+    (["--fault", "bus001:resonance@500"], "below 0.45 × the rate"),
+])
+@pytest.mark.parametrize("command", ["demo", "fleet"])
+def test_bad_faults_are_one_clear_error(cli, tmp_path: Path, command: str, args: list[str], says: str):
+    base = ["--buses", "2", "--duration", "60"] + (["--connect", "tcp/127.0.0.1:9"] if command == "fleet" else
+                                                    ["--out", str(tmp_path / "o")])
+    r = cli(command, *base, *args)
+    assert r.returncode == 2, r.stderr
+    assert says in r.stderr and "Traceback" not in r.stderr
+
+
+def test_demo_faults_reach_the_per_bus_table_the_export_and_the_log(cli, tmp_path: Path):
+    """Each injected fault flagged on its bus, no sample flag on the others: simulator → Zenoh → ingest →
+    stage → store, then `busride export buses` (real processes)."""
+    import json
+
+    out = tmp_path / "demo"
+    r = cli("demo", "--out", str(out), "--scenario", "realistic", "--drift", "none", "--buses", "7", "--duration", "240",
+            "--seed", "3", "--calibration-profiles", "4", "--no-progress", "--start", "2026-12-01T08:00:00Z",
+            "--fault", "bus001:clip@1.5", "--fault", "bus002:resonance@12", "--fault", "bus003:jitter@0.2",
+            "--fault", "bus004:dropout@5", check=True, timeout=900)
+    with open(out / "truth" / "buses.csv", newline="") as f:
+        assert [b["faults"] for b in csv.DictReader(f)] == ["", "clip@1.5", "resonance@12", "jitter@0.2%", "dropout@5%", "", ""]
+    rows = json.loads(cli("export", "buses", "--store", str(out / "segments.sqlite"), "--format", "json", check=True).stdout)
+    rows = rows["buses"] if isinstance(rows, dict) else rows
+    sample = {"clipping", "gps_fix_gaps", "gps_hdop", "gps_outliers", "mount_resonance", "rate_jitter", "sample_dropouts"}
+    got = {b["bus_id"]: sorted(set(b["health"]) & sample) for b in rows}
+    assert {b: f for b, f in got.items() if f} == {"bus001": ["clipping"], "bus002": ["mount_resonance"],
+                                                   "bus003": ["rate_jitter"], "bus004": ["sample_dropouts"]}, rows
+    for bus, flag in (("bus001", "clipping"), ("bus002", "mount_resonance"), ("bus003", "rate_jitter"), ("bus004", "sample_dropouts")):
+        assert f"bus {bus}: sensor health {flag}" in r.stderr
