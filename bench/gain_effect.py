@@ -12,6 +12,12 @@ loaded 2-core machine). ``--reuse`` scores existing runs; ``--refit`` first re-r
 cross-calibration on a copy of each store (``calibrate_fleet``: the gains and the map recomputed
 with the code of this tree, e.g. after changing the estimator, without simulating again).
 
+Also the fleet gains against the truth, two ways: against the simulator's sensor gain (what
+``busride demo`` reports as ``fleet_vs_truth``) and against the sensor gain × the bus's own reading
+without gain errors (its gain in the second run: same seed, same buses, exact sensors). The fleet
+calibration sees what a bus reads relative to the fleet — its sensor *and* its own suspension and
+seat (each realistic bus its own half-bus, ±5 %) — so the second is the estimator's own error.
+
 The map's IRI per segment is the store's aggregate (what the map shows: the usable passes' median
 with the per-bus gains applied); "passes" is the aggregate's usable pass count.
 """
@@ -90,6 +96,27 @@ def score(out: Path, refit: bool = False) -> dict[str, Any]:
             "p90_abs_err": float(np.percentile(r, 90)) if r.size else float("nan"), "buses": buses}
 
 
+def gain_errors(gains_run: Path, no_gains: dict[str, Any], with_g: dict[str, Any]) -> dict[str, Any]:
+    """Steady buses' |gain error| (relative, anchored to their median) against the sensor gain and
+    against the sensor gain × the bus's gain in the run without gain errors (module doc)."""
+    import csv
+
+    with open(gains_run / "truth" / "buses.csv", newline="") as fh:
+        truth = {r["bus_id"]: r for r in csv.DictReader(fh)}
+    est = {b["bus_id"]: b["gain"] for b in with_g["buses"]}
+    own = {b["bus_id"]: b["gain"] for b in no_gains["buses"]}
+    steady = sorted(b for b, r in truth.items() if not r["drift_at_s"] and b in est and b in own)
+    out: dict[str, Any] = {"buses": len(steady)}
+    for name, ref in (("vs_sensor_gain", {b: float(truth[b]["gain"]) for b in steady}),
+                      ("vs_sensor_gain_times_own_reading", {b: float(truth[b]["gain"]) * own[b] for b in steady})):
+        r = np.array([est[b] / ref[b] for b in steady])
+        e = r / np.median(r) - 1 if r.size else r
+        out[name] = {"median_abs_err": float(np.median(np.abs(e))) if e.size else float("nan"),
+                     "worst_abs_err": float(np.max(np.abs(e))) if e.size else float("nan"),
+                     "per_bus": {b: float(v) for b, v in zip(steady, e)}}
+    return out
+
+
 def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--seed", type=int, default=1)
@@ -115,13 +142,19 @@ def main() -> int:
         if tmp:
             shutil.rmtree(tmp, ignore_errors=True)
     diff = (with_g["median_abs_err"] - without["median_abs_err"]) * 100
+    gains = gain_errors(base / "gains", without, with_g)
     body = {"seed": a.seed, "buses": a.buses, "min_length_m": MIN_LENGTH_M, "min_passes": MIN_PASSES,
             "with_gain_errors": with_g, "without_gain_errors": without, "difference_points": diff,
-            "goal_points": 0.5, "met": bool(abs(diff) <= 0.5), "wall_s": walls, "refit": a.refit}
+            "goal_points": 0.5, "met": bool(abs(diff) <= 0.5), "wall_s": walls, "refit": a.refit,
+            "gain_errors": gains}
     print(f"map median |IRI error|, segments ≥ {MIN_LENGTH_M:g} m with ≥ {MIN_PASSES} passes: "
           f"with gain errors {with_g['median_abs_err']:.2%} ({with_g['segments']} segments), "
           f"without {without['median_abs_err']:.2%} ({without['segments']} segments); "
           f"difference {diff:+.2f} points (goal ≤ 0.5: {'met' if body['met'] else 'not met'})")
+    for name, g in gains.items():
+        if isinstance(g, dict):
+            print(f"steady buses' gains {name.replace('_', ' ')}: median |error| {g['median_abs_err']:.2%}, "
+                  f"worst {g['worst_abs_err']:.2%} ({gains['buses']} buses)")
     if a.json:
         text = json.dumps(body, indent=2)
         if a.json == "-":
