@@ -186,6 +186,8 @@ def run_demo(opts: DemoOptions, say: Callable[[str], None] = print, stop: Any = 
         drift = ", ".join(d.to_text() for d in params.drifts) or "none"
         say(f"  scenario {params.scenario}: seat model {params.seat_model}, truth weighting {params.truth_weighting}, "
             f"sensor gains ±{params.sensor_gain_spread:.0%}, drift {drift} (truth/buses.csv)")
+    if params.faults:   # injected sensor faults (docs/simulator.md §Faults)
+        say(f"  sensor faults: {', '.join(f.to_text() for f in params.faults)} (truth/buses.csv faults)")
 
     calibration = model_calibration(opts, params.road)
     calibration.save(out / "calibration.json")

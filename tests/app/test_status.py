@@ -39,6 +39,13 @@ def test_short_status_keeps_the_watched_counters():
     }
 
 
+def test_short_status_names_the_buses_whose_sensor_is_flagged():
+    s = {**STATUS, "pipeline": {**STATUS["pipeline"], "sensor_health": {"bus003": ["rate_jitter"]}}}
+    assert short_status(s)["pipeline"] == {"messages": 9, "passes": 2, "lag_s": 0.5, "sensor_health": {"bus003": ["rate_jitter"]}}
+    healthy = {**STATUS, "pipeline": {**STATUS["pipeline"], "sensor_health": {}}}
+    assert "sensor_health" not in short_status(healthy)["pipeline"]    # nothing to say: the line stays short
+
+
 def test_status_queryable_over_zenoh():
     ep = f"tcp/127.0.0.1:{free_tcp_port()}"
     srv, cli = _session(listen=ep), _session(connect=ep)
