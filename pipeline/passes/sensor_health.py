@@ -202,9 +202,12 @@ class SensorHealth:
         if rate != st.rate_hz:   # a new rate: the spectrum and the timing restart
             st.rate_hz, st.psd, st.frames, st.tail, st.last_t0_ns = rate, None, 0, np.zeros(0, np.float32), None
         if st.last_t0_ns is not None:
-            if c.t0_ns <= st.last_t0_ns:      # a re-send or out of order: its interval says nothing
+            if c.t0_ns <= st.last_t0_ns:      # late (out of order): it fills a gap counted as missing
                 st.out_of_order += 1
-                return
+                nf = int(np.isfinite(x).sum())
+                st.samples += nf
+                st.missing = max(0.0, st.missing - nf)
+                return                        # its interval and spectrum say nothing in this order
             err = (c.t0_ns - st.last_t0_ns) / 1e9 * rate - st.last_n   # in samples
             if err > 0.5 * st.last_n:          # a gap: whole chunks missing
                 st.missing += err

@@ -63,6 +63,15 @@ def _equal_runs(x: np.ndarray, a: float, chunk: int = 750) -> int:
     return n
 
 
+def test_a_late_chunk_fills_its_gap():
+    mon = SensorHealth()
+    x = _noise(0, 200)
+    _feed(mon, "b", x, drop={10})
+    assert mon.metrics("b")["dropout_share"] == pytest.approx(750 / (200 * 750))
+    mon.observe(AccelChunk("b", int(10 * 1e9), FS, x[7500:8250].astype(np.float32)))   # re-sent, arrives last
+    assert mon.metrics("b")["dropout_share"] == 0
+
+
 def test_clipping_counts_the_runs_at_full_scale_only():
     from scipy import signal
 
