@@ -1,8 +1,9 @@
 """Sensor health per bus from the samples themselves (docs/calibration.md §Sensor health).
 
 The pipeline stage feeds every `AccelChunk` / `GpsFix` it receives to `SensorHealth.observe`; per
-bus a few running totals are kept (constant memory: ≈ 2.5 kB per bus at 750 Hz, the Welch
-spectrum's bins and one frame's tail of samples), every step vectorised over the chunk. The flags:
+bus a few running totals are kept (constant memory: ≈ 3.3 kB per bus at 750 Hz, the Welch
+spectrum's bins and one frame's tail of samples; `nbytes`), every step vectorised over the chunk;
+the spectrum takes one chunk in SPECTRUM_EVERY (its FFT was most of the cost). The flags:
 
 * ``rate_jitter``: the chunk headers' start times against the nominal rate. For consecutive chunks
   the interval ``t0[k+1] − t0[k]`` should be ``n[k] / rate``; the RMS of the difference, in sample
@@ -11,7 +12,7 @@ spectrum's bins and one frame's tail of samples), every step vectorised over the
 * ``sample_dropouts``: the share of the expected samples that never came — time gaps between
   chunks of more than half a chunk (the missing span × rate) and NaN samples.
 * ``clipping``: the share of samples at the sensor's full scale: runs of ≥ CLIP_RUN equal values at
-  the chunk's extreme (a continuous signal with sensor noise never repeats a value three times at a
+  the chunk's maximum or minimum (a continuous signal with sensor noise never repeats a value three times at a
   peak; a saturated ADC does).
 * ``mount_resonance``: a narrow peak in the seat spectrum. The Welch spectrum (Hann, 512-sample
   frames, no overlap: 1.46 Hz bins at 750 Hz) is compared in the log domain to the fleet's median
@@ -55,6 +56,7 @@ RESONANCE_RATIO = 3.0      # narrow-peak ratio (PSD / median-filtered PSD) above
 RESONANCE_WINDOW = 15      # median filter width, bins
 RESONANCE_BAND = (7.0, 150.0)   # Hz searched (clipped to 0.45 × rate): above the bus's own body and seat modes
 NPERSEG = 512
+SPECTRUM_EVERY = 4         # chunks (of ≥ NPERSEG samples) between two that go into the spectrum
 GPS_GAP_S = 5.0            # a gap: no fix for more than this …
 GPS_GAP_MAX_S = 120.0      # … and less than this (longer: a receiver switched off at a layover, not a fault)
 GPS_GAP_SHARE = 0.30
@@ -65,7 +67,7 @@ MIN_ACCEL_S = 120.0        # samples (s) before any accel flag
 MIN_GPS_S = 900.0          # GPS time (s) before any GPS flag (outages come in 5–60 s episodes)
 MIN_FLEET = 4              # buses of one rate needed for the fleet's reference spectrum
 EVAL_EVERY = 30            # records of a bus between re-evaluations of its flags
-_G = 9.80665
+_HANN = np.hanning(NPERSEG).astype(np.float32)
 
 #: Every flag this module raises (the per-bus table's ``health`` keeps them beside the pass-based ones).
 SAMPLE_FLAGS = ("clipping", "gps_fix_gaps", "gps_hdop", "gps_outliers", "mount_resonance", "rate_jitter",
@@ -88,6 +90,7 @@ class _Bus:
     out_of_order: int = 0
     psd: np.ndarray | None = None  # Σ |rfft|² of Hann frames
     frames: int = 0
+    chunks: int = 0
     tail: np.ndarray = field(default_factory=lambda: np.zeros(0, np.float32))
     fixes: int = 0
     last_fix: tuple[int, float, float] | None = None
@@ -104,21 +107,21 @@ class _Bus:
 
 
 def _equal_runs_at_extreme(x: np.ndarray) -> int:
-    """Samples in runs of ≥ 3 (CLIP_RUN) equal values at the chunk's maximum or minimum."""
+    """Samples in runs of ≥ 3 (CLIP_RUN) equal values at the chunk's maximum or its minimum."""
     if x.size < CLIP_RUN:
         return 0
-    hi, lo = float(x.max()), float(x.min())
-    tol = 1e-3 * (hi - lo)
-    if not tol > 0:
-        return 0
-    hot = (x >= hi - tol) | (x <= lo + tol)
-    same = (x[1:] == x[:-1]) & hot[1:] & hot[:-1]      # samples i−1, i equal and at an extreme
-    trip = same[1:] & same[:-1]                         # samples j, j+1, j+2
-    mark = np.zeros(x.size, bool)
-    mark[:-2] |= trip
-    mark[1:-1] |= trip
-    mark[2:] |= trip
-    return int(mark.sum())
+    n = 0
+    for v in (x.max(), x.min()):
+        at = x == v
+        if np.count_nonzero(at) < CLIP_RUN:      # the usual case: a unique peak, nothing clipped
+            continue
+        trip = at[2:] & at[1:-1] & at[:-2]       # samples j, j+1, j+2 all at the extreme
+        mark = np.zeros(x.size, bool)
+        mark[:-2] |= trip
+        mark[1:-1] |= trip
+        mark[2:] |= trip
+        n += int(np.count_nonzero(mark))
+    return n
 
 
 def resonance_ratio(psd: np.ndarray, reference: np.ndarray, freqs: np.ndarray,
@@ -221,19 +224,23 @@ class SensorHealth:
         st.missing += n - nf
         clipped = _equal_runs_at_extreme(x if nf == n else x[finite])
         st.clipped += clipped
-        if clipped == 0:   # a clipped chunk's spectrum has the clipping's harmonics: not the mount's
+        st.chunks += 1
+        # a clipped chunk's spectrum has the clipping's harmonics, not the mount's; and one chunk in
+        # SPECTRUM_EVERY is plenty for a Welch average over a run (the FFT is most of the cost)
+        if clipped == 0 and (n < NPERSEG or st.chunks % SPECTRUM_EVERY == 0):
             self._spectrum(st, x if nf == n else np.where(finite, x, 0.0).astype(np.float32))
-        else:
+        elif st.tail.size:
             st.tail = np.zeros(0, np.float32)
 
     def _spectrum(self, st: _Bus, x: np.ndarray) -> None:
         buf = np.concatenate((st.tail, x)) if st.tail.size else x
         k = buf.size // NPERSEG
         if k:
-            frames = buf[:k * NPERSEG].reshape(k, NPERSEG).astype(np.float64)
-            frames -= frames.mean(axis=1, keepdims=True)       # gravity and offsets out
-            spec = np.abs(np.fft.rfft(frames * np.hanning(NPERSEG), axis=1)) ** 2
-            st.psd = spec.sum(axis=0) if st.psd is None else st.psd + spec.sum(axis=0)
+            frames = buf[:k * NPERSEG].reshape(k, NPERSEG)
+            frames = (frames - frames.mean(axis=1, keepdims=True)) * _HANN   # gravity and offsets out
+            f = np.fft.rfft(frames, axis=1)
+            spec = (f.real ** 2 + f.imag ** 2).sum(axis=0)
+            st.psd = spec if st.psd is None else st.psd + spec
             st.frames += k
         st.tail = buf[k * NPERSEG:].astype(np.float32, copy=True)
 

@@ -100,7 +100,7 @@ def test_resonance_stands_out_against_the_fleet_and_broad_differences_do_not():
     sos = signal.butter(4, 15.0, fs=FS, output="sos")                   # a seat-like spectrum falling above 15 Hz
     mon = SensorHealth()
     for i in range(6):
-        x = signal.sosfilt(sos, _noise(10 + i, 200)) * (0.9 + 0.04 * i)  # gains differ: normalised away
+        x = signal.sosfilt(sos, _noise(10 + i, 400)) * (0.9 + 0.04 * i)  # gains differ: normalised away
         if i == 4:
             x = signal.sosfilt(signal.butter(2, 25.0, fs=FS, output="sos"), x)   # a broad tilt: not a resonance
         if i == 5:
