@@ -103,17 +103,31 @@ def gain_errors(gains_run: Path, no_gains: dict[str, Any], with_g: dict[str, Any
 
     with open(gains_run / "truth" / "buses.csv", newline="") as fh:
         truth = {r["bus_id"]: r for r in csv.DictReader(fh)}
+    from busride.app.fleet_accuracy import bus_groups
+    from busride.storage.segments import open_store
+
+    st = open_store(str(gains_run / "segments.sqlite"))
+    group = bus_groups(st)          # gains are identified within a linked group only (docs/calibration.md)
+    st.close()
     est = {b["bus_id"]: b["gain"] for b in with_g["buses"]}
     own = {b["bus_id"]: b["gain"] for b in no_gains["buses"]}
     steady = sorted(b for b, r in truth.items() if not r["drift_at_s"] and b in est and b in own)
-    out: dict[str, Any] = {"buses": len(steady)}
+    out: dict[str, Any] = {"buses": len(steady), "groups": len(set(group.values()))}
     for name, ref in (("vs_sensor_gain", {b: float(truth[b]["gain"]) for b in steady}),
                       ("vs_sensor_gain_times_own_reading", {b: float(truth[b]["gain"]) * own[b] for b in steady})):
         r = np.array([est[b] / ref[b] for b in steady])
         e = r / np.median(r) - 1 if r.size else r
+        pg = {}
+        for k in set(group.values()):
+            members = [i for i, b in enumerate(steady) if group.get(b) == k]
+            if len(members) >= 2:
+                pg.update({steady[i]: float(r[i] / np.median(r[members]) - 1) for i in members})
+        g = np.abs(np.array(list(pg.values())))
         out[name] = {"median_abs_err": float(np.median(np.abs(e))) if e.size else float("nan"),
                      "worst_abs_err": float(np.max(np.abs(e))) if e.size else float("nan"),
-                     "per_bus": {b: float(v) for b, v in zip(steady, e)}}
+                     "per_bus": {b: float(v) for b, v in zip(steady, e)},
+                     "median_abs_err_per_group": float(np.median(g)) if g.size else float("nan"),
+                     "worst_abs_err_per_group": float(np.max(g)) if g.size else float("nan"), "per_bus_per_group": pg}
     return out
 
 
@@ -154,7 +168,8 @@ def main() -> int:
     for name, g in gains.items():
         if isinstance(g, dict):
             print(f"steady buses' gains {name.replace('_', ' ')}: median |error| {g['median_abs_err']:.2%}, "
-                  f"worst {g['worst_abs_err']:.2%} ({gains['buses']} buses)")
+                  f"worst {g['worst_abs_err']:.2%} ({gains['buses']} buses); within each of the {gains['groups']} "
+                  f"linked groups: median {g['median_abs_err_per_group']:.2%}, worst {g['worst_abs_err_per_group']:.2%}")
     if a.json:
         text = json.dumps(body, indent=2)
         if a.json == "-":

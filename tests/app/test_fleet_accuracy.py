@@ -31,3 +31,34 @@ def test_gains_and_alarms_against_truth(tmp_path):
     text = format_fleet_report(r)
     assert "1 of 1 drifting bus(es) alarmed" in text and "0 false alarm(s)" in text
     st.close()
+
+
+def test_gains_of_two_unlinked_groups_are_scored_within_each_group(tmp_path):
+    """Two sub-fleets sharing no segment: each group is anchored to its own median bus (its level
+    against the other is unknown by construction), so the like-for-like error is per group."""
+    from dataclasses import replace
+
+    a_passes, segs_a, truth_a, _ = synthetic_fleet(n_bus=12, n_routes=4, trips=8, seed=1)
+    b_passes, segs_b, truth_b, _ = synthetic_fleet(n_bus=12, n_routes=4, trips=8, seed=2)
+    rename = {f"bus{i:03d}": f"bus{100 + i:03d}" for i in range(12)}
+    b_passes = [replace(p, bus_id=rename[p.bus_id], segment_id="x" + p.segment_id, iri_m_per_km=p.iri_m_per_km * 1.08)
+                for p in b_passes]
+    st = SegmentStore(tmp_path / "s.db")
+    st.upsert_segments(segs_a + [replace(s, segment_id="x" + s.segment_id) for s in segs_b])
+    st.upsert_passes(a_passes + b_passes)
+    calibrate_fleet(st, bootstrap=0)
+    truth_dir = tmp_path / "truth"
+    truth_dir.mkdir()
+    with (truth_dir / "buses.csv").open("w", newline="") as f:
+        w = csv.writer(f)
+        w.writerow(["bus_id", "gain", "drift_at_s", "drift_factor"])
+        for b, g in sorted(truth_a.items()):
+            w.writerow([b, g, "", ""])
+        for b, g in sorted(truth_b.items()):
+            w.writerow([rename[b], 1.08 * g, "", ""])   # group B reads 8 % higher: invisible to the fit
+    r = fleet_report(st, truth_dir)
+    assert r["groups"] == 2 and r["buses_compared"] == 24
+    assert r["steady_worst_abs_err"] > 0.03                                  # across groups: the 8 % offset
+    assert r["steady_median_abs_err_per_group"] < 0.01 and r["steady_worst_abs_err_per_group"] < 0.03
+    assert "within each of the 2 linked group(s)" in format_fleet_report(r)
+    st.close()
