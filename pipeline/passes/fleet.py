@@ -26,7 +26,7 @@ import numpy as np
 from busride.pipeline.passes.aggregate import BusGain, Summarizer
 from busride.pipeline.science.drift import DEFAULT_H, DEFAULT_K, DEFAULT_WARMUP, cusum
 from busride.pipeline.science.fleet_gains import fit_fleet_gains
-from busride.pipeline.passes.sensor_health import SAMPLE_FLAGS
+from busride.pipeline.passes.sensor_health import SAMPLE_FLAGS, SensorHealth
 from busride.storage.segments import BusRecord
 
 log = logging.getLogger(__name__)
@@ -225,6 +225,42 @@ def store_sensor_health(store: Any, flags: dict[str, tuple[str, ...]]) -> None:
     """The stage's sensor-health flags of these buses into the per-bus table (their other flags kept)."""
     if hasattr(store, "merge_bus_health"):
         store.merge_bus_health(flags, SAMPLE_FLAGS)
+
+
+class SensorHealthSync:
+    """The pipeline stage's sensor-health hook (`PipelineStage` calls ``observe`` with every
+    record): a bus whose flags changed is logged (WARNING when it turns unhealthy, INFO when back
+    to normal) and its flags merged into the store's per-bus table; every ``resync_s`` the table is
+    checked against what this stage judged (a fleet recalibration elsewhere may have raced us)."""
+
+    def __init__(self, store: Any, resync_s: float = 60.0, clock: Any = None) -> None:
+        import time
+        self.store, self.health, self.resync_s = store, SensorHealth(), float(resync_s)
+        self._clock = clock or time.monotonic
+        self._next = self._clock() + self.resync_s
+
+    def observe(self, record: Any) -> None:
+        if self.health.observe(record):
+            bus = record.bus_id
+            flags = self.health.judged()[bus]
+            m = self.health.metrics(bus)
+            if flags:
+                log.warning("bus %s: sensor health %s (jitter %.2f samples RMS, dropouts %.2f%%, clipped %.3f%%, "
+                            "resonance ×%.1f at %.1f Hz, GPS gaps %.1f%%, outliers %.1f%%, HDOP %.1f)", bus, ", ".join(flags),
+                            m["jitter_samples_rms"], 100 * m["dropout_share"], 100 * m["clip_share"], m["resonance_ratio"],
+                            m["resonance_hz"], 100 * m["gps_gap_share"], 100 * m["gps_outlier_share"], m["gps_hdop_median"])
+            else:
+                log.info("bus %s: sensor health back to normal", bus)
+            if self.store is not None:
+                store_sensor_health(self.store, {bus: flags})
+        if self.store is not None and self._clock() >= self._next:
+            self._next = self._clock() + self.resync_s
+            judged = self.health.judged()
+            if judged:
+                stored = {b.bus_id: tuple(f for f in b.health if f in SAMPLE_FLAGS) for b in self.store.buses()}
+                stale = {b: f for b, f in judged.items() if stored.get(b, ()) != f}
+                if stale:
+                    store_sensor_health(self.store, stale)
 
 
 def recompute_aggregates(store: Any, summarizer: Summarizer, gains: dict[str, BusGain] | None = None,

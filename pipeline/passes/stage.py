@@ -4,6 +4,9 @@
                 └─ GpsFix ─────► Windowing.add_gps + matcher.push ─┴─► crossings ─► passes
                                                               ─► store.upsert_passes ─► aggregates
 
+Every record also goes to the sensor-health hook (`fleet.SensorHealthSync`: per-bus sample
+statistics, flags into the per-bus table and the log; docs/calibration.md §Sensor health).
+
 Input is `busride.wire.AccelChunk` / `GpsFix`, whoever made them: ingest (a received message's
 ``Decoded.record``, with its seq), a replay of the archive, or a source directly (``busride survey``,
 no seq). The stage dispatches on the type; anything else is counted as ``ignored``.
@@ -18,7 +21,6 @@ stored passes inside the store's transaction (`record_passes`) instead.
 from __future__ import annotations
 
 import logging
-import time
 from typing import Any, Callable, Iterable, Mapping
 
 import numpy as np
@@ -26,7 +28,6 @@ import numpy as np
 from busride.wire.records import AccelChunk, GpsFix, Record
 from busride.pipeline.passes.aggregate import DEFAULT_MIN_PASSES, SegmentAggregate, Summarizer
 from busride.pipeline.passes.pass_ import FlagRules, Pass
-from busride.pipeline.passes.sensor_health import SensorHealth
 from busride.pipeline.passes.windowing import Windowing
 from busride.pipeline.science.estimators import DEFAULT_ESTIMATOR
 from busride.storage.segments import AggregateRecord, SegmentRecord, SegmentStoreProtocol
@@ -121,8 +122,10 @@ class PipelineStage:
             self._gains_watch = GainsWatch(store, self.summarizer)   # … and one written later, within 30 s
         self.stats = {"messages": 0, "ignored": 0, "passes": 0}
         # sensor health from the samples (docs/calibration.md §Sensor health): fed every record
-        self.health = SensorHealth()
-        self._health_next = 0.0
+        from busride.pipeline.passes.fleet import SensorHealthSync
+        self._health_sync = SensorHealthSync(store)
+        self.health = self._health_sync.health
+        self._observe_health = self._health_sync.observe
 
     # --- input ----------------------------------------------------------------------------
     def on_message(self, record: Record) -> None:
@@ -192,34 +195,6 @@ class PipelineStage:
                 self._commit(self.windowing.add_crossings(crossings))
         for r in rest:
             self.on_message(r)  # counted as ignored
-
-    def _observe_health(self, record: Any) -> None:
-        """The sensor-health hook: a bus whose flags changed is logged (WARNING when it turns
-        unhealthy) and its flags merged into the store's per-bus table; every 60 s the table is
-        checked against what this stage judged (a fleet recalibration elsewhere may have raced us)."""
-        if self.health.observe(record):
-            bus = record.bus_id
-            flags = self.health.judged()[bus]
-            m = self.health.metrics(bus)
-            if flags:
-                log.warning("bus %s: sensor health %s (jitter %.2f samples RMS, dropouts %.2f%%, clipped %.3f%%, "
-                            "resonance ×%.1f at %.1f Hz, GPS gaps %.1f%%, outliers %.1f%%, HDOP %.1f)", bus, ", ".join(flags),
-                            m["jitter_samples_rms"], 100 * m["dropout_share"], 100 * m["clip_share"], m["resonance_ratio"],
-                            m["resonance_hz"], 100 * m["gps_gap_share"], 100 * m["gps_outlier_share"], m["gps_hdop_median"])
-            else:
-                log.info("bus %s: sensor health back to normal", bus)
-            if self.store is not None:
-                from busride.pipeline.passes.fleet import store_sensor_health
-                store_sensor_health(self.store, {bus: flags})
-        if self.store is not None and time.monotonic() >= self._health_next:
-            self._health_next = time.monotonic() + 60.0
-            if self.health.judged():
-                from busride.pipeline.passes.fleet import store_sensor_health
-                from busride.pipeline.passes.sensor_health import SAMPLE_FLAGS
-                stored = {b.bus_id: tuple(f for f in b.health if f in SAMPLE_FLAGS) for b in self.store.buses()}
-                stale = {b: f for b, f in self.health.judged().items() if stored.get(b, ()) != f}
-                if stale:
-                    store_sensor_health(self.store, stale)
 
     def _gps(self, bus: str, t: float, lat: float, lon: float, speed: float, hdop: float) -> None:
         self.windowing.add_gps(bus, t, speed, hdop, lat, lon)

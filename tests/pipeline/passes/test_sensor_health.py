@@ -147,3 +147,21 @@ def test_injected_faults_are_flagged_on_their_bus_and_nowhere_else():
     got = mon.flags()
     assert got == {"bus000": (), "bus001": ("clipping",), "bus002": ("mount_resonance",), "bus003": ("rate_jitter",),
                    "bus004": ("sample_dropouts",), "bus005": (), "bus006": ()}, {b: mon.metrics(b) for b in got}
+
+
+def test_sync_stores_the_flags_and_reasserts_them_after_a_racing_recalibration(tmp_path):
+    from busride.pipeline.passes.fleet import SensorHealthSync
+    from busride.storage.segments import BusRecord, SegmentStore
+
+    st = SegmentStore(tmp_path / "s.db")
+    now = [0.0]
+    sync = SensorHealthSync(st, resync_s=60.0, clock=lambda: now[0])
+    x = _noise(0, 200)
+    for k in range(200):
+        if k not in (5, 6, 7, 8, 9):   # 2.5 % of the samples lost
+            sync.observe(AccelChunk("b", int(k * 1e9), FS, x[k * 750:(k + 1) * 750].astype(np.float32)))
+    assert [(b.bus_id, b.health) for b in st.buses()] == [("b", ("sample_dropouts",))]
+    st.replace_buses([BusRecord("b", 1.02, health=("noisy",))])      # a recalibration that read the table before us
+    now[0] = 61.0
+    sync.observe(AccelChunk("b", int(200 * 1e9), FS, x[:750].astype(np.float32)))
+    assert st.buses()[0].health == ("noisy", "sample_dropouts") and st.buses()[0].gain == 1.02
