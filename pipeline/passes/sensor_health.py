@@ -56,7 +56,7 @@ RESONANCE_RATIO = 3.0      # narrow-peak ratio (PSD / median-filtered PSD) above
 RESONANCE_WINDOW = 15      # median filter width, bins
 RESONANCE_BAND = (7.0, 150.0)   # Hz searched (clipped to 0.45 × rate): above the bus's own body and seat modes
 NPERSEG = 512
-SPECTRUM_EVERY = 4         # chunks (of ≥ NPERSEG samples) between two that go into the spectrum
+SPECTRUM_EVERY = 2         # chunks (of ≥ NPERSEG samples) between two that go into the spectrum
 GPS_GAP_S = 5.0            # a gap: no fix for more than this …
 GPS_GAP_MAX_S = 120.0      # … and less than this (longer: a receiver switched off at a layover, not a fault)
 GPS_GAP_SHARE = 0.30
@@ -65,6 +65,8 @@ GPS_OUTLIER_MPS = 50.0     # no bus moves 180 km/h: a jump implying more is a ba
 GPS_OUTLIER_SHARE = 0.02
 MIN_ACCEL_S = 120.0        # samples (s) before any accel flag
 MIN_GPS_S = 900.0          # GPS time (s) before any GPS flag (outages come in 5–60 s episodes)
+MIN_FRAMES = 60            # spectrum frames before a bus is judged or joins the reference: a log-PSD
+                           # bin's sd is ≈ 1/√frames, so the largest of ≈ 100 healthy bins stays < ×1.6
 MIN_FLEET = 4              # buses of one rate needed for the fleet's reference spectrum
 EVAL_EVERY = 30            # records of a bus between re-evaluations of its flags
 _HANN = np.hanning(NPERSEG).astype(np.float32)
@@ -154,14 +156,15 @@ class SensorHealth:
         self._ref_age = 0                           # evaluations since it was computed
 
     def _reference(self, rate: float) -> np.ndarray | None:
-        """The fleet's median spectrum shape at ``rate`` (buses of that rate with ≥ 8 frames; each
+        """The fleet's median spectrum shape at ``rate`` (buses of that rate with ≥ MIN_FRAMES frames; each
         normalised by its own median bin so gains do not weigh in); None below MIN_FLEET buses.
         Recomputed once per round of evaluations (≈ once per EVAL_EVERY records of every bus)."""
         if self._ref_age >= len(self._buses) or rate not in self._ref:
             self._ref_age = 0
             self._ref = {}
         if rate not in self._ref:
-            specs = [s.psd / s.frames for s in self._buses.values() if s.rate_hz == rate and s.psd is not None and s.frames >= 8]
+            specs = [s.psd / s.frames for s in self._buses.values()
+                     if s.rate_hz == rate and s.psd is not None and s.frames >= MIN_FRAMES]
             if len(specs) < MIN_FLEET:
                 return None
             a = np.array(specs)
@@ -285,7 +288,7 @@ class SensorHealth:
             "gps_outlier_share": st.outliers / (st.fixes + st.outliers) if st.fixes else nan,
             "gps_hdop_median": nan,
         }
-        ref = self._reference(st.rate_hz) if st.psd is not None and st.frames >= 8 else None
+        ref = self._reference(st.rate_hz) if st.psd is not None and st.frames >= MIN_FRAMES else None
         if ref is not None and st.psd is not None:
             freqs = np.fft.rfftfreq(NPERSEG, 1.0 / st.rate_hz)
             band = (RESONANCE_BAND[0], min(RESONANCE_BAND[1], 0.45 * st.rate_hz))

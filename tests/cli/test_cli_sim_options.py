@@ -83,6 +83,6 @@ def test_demo_faults_reach_the_per_bus_table_the_export_and_the_log(cli, tmp_pat
     sample = {"clipping", "gps_fix_gaps", "gps_hdop", "gps_outliers", "mount_resonance", "rate_jitter", "sample_dropouts"}
     got = {b["bus_id"]: sorted(set(b["health"]) & sample) for b in rows}
     assert {b: f for b, f in got.items() if f} == {"bus001": ["clipping"], "bus002": ["mount_resonance"],
-                                                   "bus003": ["rate_jitter"], "bus004": ["sample_dropouts"]}, rows
+                                                   "bus003": ["rate_jitter"], "bus004": ["sample_dropouts"]}, (rows, r.stderr[-4000:])
     for bus, flag in (("bus001", "clipping"), ("bus002", "mount_resonance"), ("bus003", "rate_jitter"), ("bus004", "sample_dropouts")):
-        assert f"bus {bus}: sensor health {flag}" in r.stderr
+        assert f"bus {bus}: sensor health {flag}" in r.stderr, r.stderr[-4000:]
