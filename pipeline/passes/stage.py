@@ -4,6 +4,9 @@
                 └─ GpsFix ─────► Windowing.add_gps + matcher.push ─┴─► crossings ─► passes
                                                               ─► store.upsert_passes ─► aggregates
 
+Every record also goes to the sensor-health hook (`fleet.SensorHealthSync`: per-bus sample
+statistics, flags into the per-bus table and the log; docs/calibration.md §Sensor health).
+
 Input is `busride.wire.AccelChunk` / `GpsFix`, whoever made them: ingest (a received message's
 ``Decoded.record``, with its seq), a replay of the archive, or a source directly (``busride survey``,
 no seq). The stage dispatches on the type; anything else is counted as ``ignored``.
@@ -118,11 +121,17 @@ class PipelineStage:
             self.summarizer.gains = gains_from_store(store)  # a fleet calibration already in the store applies
             self._gains_watch = GainsWatch(store, self.summarizer)   # … and one written later, within 30 s
         self.stats = {"messages": 0, "ignored": 0, "passes": 0}
+        # sensor health from the samples (docs/calibration.md §Sensor health): fed every record
+        from busride.pipeline.passes.fleet import SensorHealthSync
+        self._health_sync = SensorHealthSync(store)
+        self.health = self._health_sync.health
+        self._observe_health = self._health_sync.observe
 
     # --- input ----------------------------------------------------------------------------
     def on_message(self, record: Record) -> None:
         """One `AccelChunk` or `GpsFix` (anything else is counted as ignored)."""
         self.stats["messages"] += 1
+        self._observe_health(record)
         if isinstance(record, AccelChunk):
             self.windowing.add_accel(record.bus_id, record.t0_ns / 1e9, record.rate_hz, record.samples, seq=record.seq,
                                      gravity_included=record.gravity_included)
@@ -144,6 +153,8 @@ class PipelineStage:
         gps: list[GpsFix] = []
         rest: list[Any] = []
         for r in batch:
+            if not isinstance(r, AccelChunk) or r.gravity_included is False:
+                self._observe_health(r)   # (gravity-included blocks go through on_message, which observes them)
             if isinstance(r, AccelChunk):
                 groups.setdefault((float(r.rate_hz), len(r.samples)), []).append(r)
             elif isinstance(r, GpsFix):
