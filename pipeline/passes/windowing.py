@@ -61,7 +61,13 @@ MAX_GPS_WAIT_S = 3600.0  # acceleration kept at most this long waiting for a lag
 LEAD_MAX_S = 60.0        # raw samples kept before a pending crossing: 30 m of lead-in even after a stop
 ORDER_SLACK_S = 5.0      # a bus's next crossing may enter this much before the newest exit seen (boundary timing)
 TRAIL_MAX_S = 10.0       # a pass waits at most this long past its exit for its 20 m trailing record
-GPS_WAIT_S = 60.0        # … and at most this much longer for the GPS fixes that place that record
+# A pass waits for the GPS fix past its record's end in GPS time, not for so many seconds of
+# acceleration: how much acceleration arrives before that fix depends on arrival order (a batch after
+# a stall brings minutes of it first), and a pass built without the fix reads other positions — live
+# and replay would differ. A bus whose GPS stops waits at most MAX_GPS_WAIT_S (or the flush, a gap).
+# Fixes later than GPS_PLACE_S past the record's end never place it (a layover's GPS silence: the
+# next fix, minutes later, would stretch the record's last positions; the speed is held instead).
+GPS_PLACE_S = 30.0
 
 log = logging.getLogger(__name__)
 G = 9.80665
@@ -579,11 +585,11 @@ class Windowing:
     def _record_complete(self, st: _BusState, c: Any) -> bool:
         """A pass is built once its trailing record is processed and the GPS fixes that place it
         have arrived (one fix past it): until then its reconstruction would depend on arrival order.
-        A bus whose GPS stops waits at most GPS_WAIT_S of acceleration longer (or the flush)."""
+        A bus whose GPS stops waits at most MAX_GPS_WAIT_S of acceleration longer (or the flush)."""
         if st.processed_until_s is None:
             return False
         need = float(c.t_exit_s) + self._trail_s(c)
-        return st.processed_until_s >= need and (st.gps_until_s >= need + 1.0 or st.processed_until_s >= need + GPS_WAIT_S)
+        return st.processed_until_s >= need and (st.gps_until_s >= need + 1.0 or st.processed_until_s >= need + MAX_GPS_WAIT_S)
 
     @staticmethod
     def _trail_s(c: Any) -> float:
@@ -607,7 +613,7 @@ class Windowing:
             return base                      # a gap inside the pass: nothing to reconstruct
         t0, dt, raw = rec
         tg, vg = self._speed_series(st)
-        ok = np.isfinite(vg)
+        ok = np.isfinite(vg) & (tg < tb + trail_s + GPS_PLACE_S)
         if np.count_nonzero(ok) < 2:
             return base
         t = t0 + dt * np.arange(raw.size)

@@ -1,16 +1,13 @@
 """`busride replay --pipeline` of a realistic demo's archive: with the settings the demo's pipeline
 used (its summary.json ``pipeline``: estimator, sensor noise, the seat's position on the bus) the
-replay reproduces the live passes; without them the reconstruction reads otherwise — the options are
-needed, not decoration.
-
-Exactly equal are the passes themselves and their BRI; a few passes' reconstruction can differ
-slightly between live and replay (seen: 1 pass in 154, by 0.1 %, in 2 of 4 runs on a loaded machine;
-not reproduced by feeding the live run's own batches again — docs/estimators.md §Replay), so the
-reconstruction is compared per pass within 1 % and exactly for nearly all."""
+replayed passes equal the live ones; without them the reconstruction reads otherwise — the options
+are needed, not decoration. And the pipeline gives the same passes whatever the batching of its input
+(one by one in event order as a replay, or minutes of traffic at once as live after a stall)."""
 
 from __future__ import annotations
 
 import json
+from dataclasses import asdict
 import sqlite3
 import time
 from pathlib import Path
@@ -40,14 +37,35 @@ def test_replay_of_a_realistic_demo_takes_its_pipeline_settings(tmp_path: Path):
     live = sqlite3.connect(demo / "segments.sqlite").execute(_PASSES).fetchall()
     again = sqlite3.connect(same).execute(_PASSES).fetchall()
     other = sqlite3.connect(plain).execute(_PASSES).fetchall()
-    assert live and [r[:5] for r in again] == [r[:5] for r in live] == [r[:5] for r in other]
-    recon = [(a[5], b[5], c[5]) for a, b, c in zip(live, again, other) if a[5] is not None]
+    assert live and again == live and [r[:5] for r in other] == [r[:5] for r in live]
+    recon = [(a[5], c[5]) for a, c in zip(live, other) if a[5] is not None and c[5] is not None]
     assert len(recon) > 0.8 * len(live)
-    same_rel = [abs(b / a - 1) if b is not None else 1.0 for a, b, _ in recon]
-    assert max(same_rel) < 0.01 and sum(r == 0 for r in same_rel) >= 0.95 * len(recon)
     # the seat read as if over the rear axle: the reconstruction ≈ 16 % low (docs/estimators.md)
-    plain_rel = sorted(c / a - 1 for a, _, c in recon if c is not None)
+    plain_rel = sorted(c / a - 1 for a, c in recon)
     assert plain_rel[len(plain_rel) // 2] < -0.05
+
+    # the same archive through the stage in event order one by one, and in batches of ≈ 1.5, 4 and 10 min of the
+    # fleet's traffic: a pass whose trailing GPS fix comes in the same batch as minutes of acceleration
+    # was once built without it (docs/estimators.md §Replay)
+    by_batch = [_stage_passes(demo, settings, n) for n in (1, 700, 2000, 5000)]
+    assert by_batch[0] and all(b == by_batch[0] for b in by_batch[1:])
+
+
+def _stage_passes(demo: Path, settings: dict, batch: int) -> list:
+    from busride.ingest.replay import iter_replay
+    from busride.pipeline.network import open_network
+    from busride.pipeline.passes.stage import PipelineStage
+    from busride.pipeline.science.calibration import load_calibration
+
+    records = [d.record for d in iter_replay(sorted(str(p) for p in (demo / "archive").glob("*.mcap")))]
+    out: list = []
+    stage = PipelineStage(open_network(demo / "network.net"), {"default": load_calibration(demo / "calibration.json")}, None,
+                          on_passes=out.extend, **settings)
+    for i in range(0, len(records), batch):
+        chunk = records[i:i + batch]
+        stage.on_messages(chunk) if batch > 1 else stage.on_message(chunk[0])
+    stage.flush()
+    return sorted(json.dumps(asdict(p), sort_keys=True) for p in out)   # every field, NaN as NaN
 
 
 def test_replay_refuses_a_seat_it_cannot_invert(tmp_path: Path):
