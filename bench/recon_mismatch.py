@@ -210,6 +210,23 @@ def halfbus_gain_ratio(speeds_kmh: tuple[float, ...] = (20, 35, 50)) -> list[tup
     return out
 
 
+def road_speed_grid(n_pass: int, seed: int) -> None:
+    """Which roads and speeds the bus-model mismatch hits: per waviness (1.85, 2.4, 3.0) and speed band
+    (20–30, 45–55 km/h), the estimator's own quarter-bus (``q0``), the nominal half-bus (``hnom``), the half-bus with DI = 1 (``hDI1``), half-buses
+    drawn ±5 % (``h5``) — all read with the seat geometry (seat 1 m ahead, 5.9 m wheelbase) — and
+    quarter-buses drawn ±5 % (``q5``, read as the plain quarter-bus)."""
+    print("\nbus model × waviness × speed (class B, 100 m; half-buses read with the seat geometry):")
+    print(f"{'row':20s} {'passes':>6s} {'bias':>8s} {'med|err|':>9s} {'p90|err|':>9s}")
+    for w in (1.85, 2.4, 3.0):
+        for sp in ((20.0, 30.0), (45.0, 55.0)):
+            for tag, model, spread in (("q0", "quarter", 0.0), ("hnom", "half", 0.0), ("hDI1", "half:dynamic_index=1", 0.0),
+                                       ("h5", "half", 0.05), ("q5", "quarter", 0.05)):
+                name = f"{tag}_w{w}_v{sp[0]:.0f}-{sp[1]:.0f}"
+                FACTORS[name] = (model, spread, (w, w), "B", 0.0, 1.0, False, sp)
+                s = summary(passes(("geo_" if model.startswith("half") else "") + name, n_pass, seed))
+                print(f"{name:20s} {s['passes']:6d} {100 * s['bias']:+7.1f}% {100 * s['med']:8.1f}% {100 * s['p90']:8.1f}%")
+
+
 def demo_breakdown(out_dir: str) -> None:
     """The same question on a finished realistic demo (read-only): the stored reconstruction IRI of
     every pass over the truth IRI of its segment, raw, divided by the store's fleet gains and by the
@@ -221,7 +238,8 @@ def demo_breakdown(out_dir: str) -> None:
     con = sqlite3.connect(f"file:{d / 'segments.sqlite'}?mode=ro", uri=True)
     fleet = dict(con.execute("select bus_id, gain from buses").fetchall())
     true_gain = {r["bus_id"]: float(r["gain"]) for r in csv.DictReader(open(d / "truth" / "buses.csv"))}
-    seg = {r["segment_id"]: (float(r["iri_m_per_km"]), float(r["length_m"]), float(r["chainage_from_m"]))
+    seg = {r["segment_id"]: (float(r["iri_m_per_km"]), float(r["length_m"]), float(r["chainage_from_m"]),
+                             float(r["waviness"] or "nan"))
            for r in csv.DictReader(open(d / "truth" / "segments.csv")) if r["iri_m_per_km"]}
     rows = [(b, s, v, sp) for b, s, v, sp in con.execute(
         "select bus_id, segment_id, iri_reconstruction_m_per_km, speed_kmh from passes "
@@ -242,6 +260,14 @@ def demo_breakdown(out_dir: str) -> None:
                      ("segment ≥ 80 m", r[:, 2] >= 80), ("segment starts its section", r[:, 3] == 0),
                      ("segment inside its section", r[:, 3] > 0)):
         print(f"    {label:28s} {int(m.sum()):5d} passes  {np.median(r[m, 0]):.3f}")
+    # the same question as road_speed_grid, on the demo: segments ≥ 80 m, each pass / its bus's fleet gain
+    g = np.array([(v / fleet.get(b, 1.0) / seg[s][0], sp, seg[s][3]) for b, s, v, sp in rows if seg[s][1] >= 80])
+    print("  per pass on segments ≥ 80 m, / store fleet gain, median reconstruction / truth by waviness × speed:")
+    for w_lo, w_hi in ((1.8, 2.1), (2.1, 2.4), (2.4, 2.7), (2.7, 3.1)):
+        for v_lo, v_hi in ((0.0, 35.0), (40.0, 90.0)):
+            m = (g[:, 2] >= w_lo) & (g[:, 2] < w_hi) & (g[:, 1] >= v_lo) & (g[:, 1] < v_hi)
+            if m.any():
+                print(f"    w {w_lo}–{w_hi}, {v_lo:.0f}–{v_hi:.0f} km/h {int(m.sum()):5d} passes  {np.median(g[m, 0]):.3f}")
 
 
 def main() -> None:
@@ -250,6 +276,7 @@ def main() -> None:
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--demo", default=None, help="also break down a finished realistic demo's output dir (read-only)")
     ap.add_argument("--only", nargs="*", default=None, help="factor names (default: all)")
+    ap.add_argument("--grid", action="store_true", help="also the bus model × waviness × speed grid (road_speed_grid)")
     a = ap.parse_args()
     names = a.only or [*FACTORS, "geo_halfbus_nom", "geo_halfbus_5pct", "geo_realistic"]
     print(f"{a.passes} passes per factor (same profiles and speeds, 20–50 km/h unless named), segment 100 m, fs {FS:g} Hz, "
@@ -266,6 +293,8 @@ def main() -> None:
     print("\nnominal half-bus seat response over the quarter-bus's, 0.8–8 Hz (median, geometric mean):")
     for v, med, gm in halfbus_gain_ratio():
         print(f"  {v:4.0f} km/h  {med:.3f}  {gm:.3f}")
+    if a.grid:
+        road_speed_grid(max(a.passes // 2, 8), a.seed + 3)
     if a.demo:
         demo_breakdown(a.demo)
 
