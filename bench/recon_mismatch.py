@@ -227,6 +227,34 @@ def road_speed_grid(n_pass: int, seed: int) -> None:
                 print(f"{name:20s} {s['passes']:6d} {100 * s['bias']:+7.1f}% {100 * s['med']:8.1f}% {100 * s['p90']:8.1f}%")
 
 
+#: ``--groups``: the half-bus parameters drawn ±5 % one group at a time (the others nominal)
+PARAMETER_GROUPS = {"quarter7": set(QUARTER_NAMES), "front4": {"k2_f", "c_f", "mu_f", "k1_f"},
+                    "geometry": {"wheelbase_m", "rear_share", "dynamic_index", "seat_ahead_m"},
+                    **{name: {name} for name in QUARTER_NAMES}}
+
+
+def parameter_groups(n_pass: int, seed: int) -> None:
+    """Which of a ±5 % half-bus's parameters make its error: each group drawn alone (`draw_bus`'s
+    draw, the other parameters nominal), read with the seat geometry, at w 1.85 and 45–55 km/h
+    (the realistic demo's worst goal segments) and at w 3.0."""
+    global draw_bus
+    full = draw_bus
+    print("\nhalf-bus parameter groups drawn ±5 % alone (class B, 100 m, seat geometry known):")
+    try:
+        for group, names in PARAMETER_GROUPS.items():
+            def one_group(s: int, i: int, spread: float = 0.05, names: set = names) -> HalfBusParams:
+                b = full(s, i, spread)
+                return replace(HalfBusParams(), **{k: getattr(b, k) for k in names})
+            draw_bus = one_group
+            for w in (1.85, 3.0):
+                name = f"group_{group}_w{w}"
+                FACTORS[name] = ("half", 0.05, (w, w), "B", 0.0, 1.0, False, (45.0, 55.0))
+                r = summary(passes("geo_" + name, n_pass, seed))
+                print(f"{name:24s} {r['passes']:6d} {100 * r['bias']:+7.1f}% {100 * r['med']:8.1f}% {100 * r['p90']:8.1f}%")
+    finally:
+        draw_bus = full
+
+
 def demo_breakdown(out_dir: str) -> None:
     """The same question on a finished realistic demo (read-only): the stored reconstruction IRI of
     every pass over the truth IRI of its segment, raw, divided by the store's fleet gains and by the
@@ -277,6 +305,7 @@ def main() -> None:
     ap.add_argument("--demo", default=None, help="also break down a finished realistic demo's output dir (read-only)")
     ap.add_argument("--only", nargs="*", default=None, help="factor names (default: all)")
     ap.add_argument("--grid", action="store_true", help="also the bus model × waviness × speed grid (road_speed_grid)")
+    ap.add_argument("--groups", action="store_true", help="also the half-bus parameter groups drawn alone (parameter_groups)")
     a = ap.parse_args()
     names = a.only or [*FACTORS, "geo_halfbus_nom", "geo_halfbus_5pct", "geo_realistic"]
     print(f"{a.passes} passes per factor (same profiles and speeds, 20–50 km/h unless named), segment 100 m, fs {FS:g} Hz, "
@@ -295,6 +324,8 @@ def main() -> None:
         print(f"  {v:4.0f} km/h  {med:.3f}  {gm:.3f}")
     if a.grid:
         road_speed_grid(max(a.passes // 2, 8), a.seed + 3)
+    if a.groups:
+        parameter_groups(max(a.passes // 2, 8), a.seed + 3)
     if a.demo:
         demo_breakdown(a.demo)
 
