@@ -253,6 +253,19 @@ def parameter_groups(n_pass: int, seed: int) -> None:
                 print(f"{name:24s} {r['passes']:6d} {100 * r['bias']:+7.1f}% {100 * r['med']:8.1f}% {100 * r['p90']:8.1f}%")
     finally:
         draw_bus = full
+    print("one half-bus with the seat + passenger mass m_p × 0.95 / 1 / 1.05 (45–55 km/h), median error:")
+    for w in (1.85, 3.0):
+        cells = []
+        for fac in (0.95, 1.0, 1.05):
+            bus = replace(HalfBusParams(), m_p=HalfBusParams().m_p * fac)
+            name = f"m_p_x{fac}_w{w}"
+            FACTORS[name] = ("half", 0.05, (w, w), "B", 0.0, 1.0, False, (45.0, 55.0))
+            draw_bus = lambda s, i, spread=0.05, bus=bus: bus   # noqa: E731 — every pass by this one bus
+            try:
+                cells.append(f"× {fac}: {100 * summary(passes('geo_' + name, n_pass, seed))['bias']:+.1f} %")
+            finally:
+                draw_bus = full
+        print(f"  w {w}: " + ", ".join(cells))
 
 
 def demo_breakdown(out_dir: str) -> None:
