@@ -740,6 +740,22 @@ def _plateau_step(args, best: dict | None, retain_s: float, step, results: dict)
           + ", ".join(f"{k} {v:.3f}" for k, v in r["rss_per_bus_mb_by_process"].items())
           + "; growth over the last 60 s (kB/bus/s): "
           + ", ".join(f"{k} {v:+.2f}" for k, v in r["rss_growth_last_kb_per_bus_s"].items()), flush=True)
+    if args.plateau_marginal:
+        # The same step at half the fleet: the difference is what one more bus costs, without the
+        # processes' own growth (the aggregator's and the router's do not grow with the fleet; a
+        # fixed growth divided by a small fleet overstates a bus).
+        n_h = max(5, n_p // 2)
+        print(f"memory plateau, marginal: the same step with {n_h} buses", flush=True)
+        h = step(n_h, w, ps)
+        h["plateau_step"] = True
+        results["steps" if w == 1 else "steps_2_workers"].append(h)
+        print(_fmt_step(h), flush=True)
+        grow = lambda x: x["rss_mb"] - x["rss_ready_mb"]   # noqa: E731 — the system's processes, since ready
+        marginal = (grow(r) - grow(h)) / (n_p - n_h)
+        results["memory_per_bus_mb_marginal"] = marginal
+        results["memory_marginal_valid"] = bool(results["memory_plateau_valid"] and h["sustained"])
+        print(f"memory per bus, marginal ({n_h} → {n_p} buses): {marginal:.3f} MB "
+              f"(RSS growth since ready {grow(h):.0f} → {grow(r):.0f} MB)", flush=True)
 
 
 def main() -> None:
@@ -766,6 +782,9 @@ def main() -> None:
                     "sustained one-worker step)")
     ap.add_argument("--plateau-workers", type=int, choices=[1, 2], default=1,
                     help="worker processes of the plateau step (2: + the aggregator, RSS reported per process)")
+    ap.add_argument("--plateau-marginal", action="store_true",
+                    help="also the plateau step at half the fleet: memory_per_bus_mb_marginal = the RSS growth "
+                         "difference per added bus (the processes' fixed growth cancels)")
     ap.add_argument("--plateau-only", action="store_true", help="only the memory-plateau step (--plateau-buses, default 300): "
                     "no ramp, latency or raw limits")
     ap.add_argument("--warm", type=float, default=6.0, help="warm-up before the window, s (ingest start hold, matcher lag)")
