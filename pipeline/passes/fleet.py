@@ -239,18 +239,31 @@ class SensorHealthSync:
         self._clock = clock or time.monotonic
         self._next = self._clock() + self.resync_s
 
+    def _changed(self, bus: str, flags: tuple[str, ...]) -> None:
+        m = self.health.metrics(bus)
+        if flags:
+            log.warning("bus %s: sensor health %s (jitter %.2f samples RMS, dropouts %.2f%%, clipped %.3f%%, "
+                        "resonance ×%.1f at %.1f Hz, GPS gaps %.1f%%, outliers %.1f%%, HDOP %.1f)", bus, ", ".join(flags),
+                        m["jitter_samples_rms"], 100 * m["dropout_share"], 100 * m["clip_share"], m["resonance_ratio"],
+                        m["resonance_hz"], 100 * m["gps_gap_share"], 100 * m["gps_outlier_share"], m["gps_hdop_median"])
+        else:
+            log.info("bus %s: sensor health back to normal", bus)
+
+    def flush(self) -> None:
+        """The end of a stream (the stage's flush): every bus judged once more on the whole fleet's
+        spectra (`SensorHealth.evaluate_all`), the changes logged and stored — so the table a demo or a
+        replay ends with does not depend on the order its records arrived in."""
+        changed = self.health.evaluate_all()
+        for bus, flags in changed.items():
+            self._changed(bus, flags)
+        if self.store is not None and changed:
+            store_sensor_health(self.store, changed)
+
     def observe(self, record: Any) -> None:
         if self.health.observe(record):
             bus = record.bus_id
             flags = self.health.judged()[bus]
-            m = self.health.metrics(bus)
-            if flags:
-                log.warning("bus %s: sensor health %s (jitter %.2f samples RMS, dropouts %.2f%%, clipped %.3f%%, "
-                            "resonance ×%.1f at %.1f Hz, GPS gaps %.1f%%, outliers %.1f%%, HDOP %.1f)", bus, ", ".join(flags),
-                            m["jitter_samples_rms"], 100 * m["dropout_share"], 100 * m["clip_share"], m["resonance_ratio"],
-                            m["resonance_hz"], 100 * m["gps_gap_share"], 100 * m["gps_outlier_share"], m["gps_hdop_median"])
-            else:
-                log.info("bus %s: sensor health back to normal", bus)
+            self._changed(bus, flags)
             if self.store is not None:
                 store_sensor_health(self.store, {bus: flags})
         if self.store is not None and self._clock() >= self._next:

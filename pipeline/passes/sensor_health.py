@@ -328,6 +328,21 @@ class SensorHealth:
             return self._judge(self.metrics(bus_id))
         return {b: self._judge(self.metrics(b)) for b in sorted(self._buses)}
 
+    def evaluate_all(self) -> dict[str, tuple[str, ...]]:
+        """Judge every bus once more, now, on the fleet's reference as it stands; {bus: flags} of the
+        buses whose flags changed. For the end of a stream: a bus is otherwise judged only every
+        EVAL_EVERY of its own records, against the reference of that moment, so its last judgement may
+        predate the other buses' spectra (fewer than MIN_FLEET of them: no resonance judged), and which
+        records came first depends on how a live run batched them."""
+        self._ref, self._ref_age = {}, 0
+        changed = {}
+        for b, st in sorted(self._buses.items()):
+            new = self._evaluate(st)
+            if new != st.flags:
+                changed[b] = new
+            st.flags, st.judged = new, True
+        return changed
+
     def judged(self) -> dict[str, tuple[str, ...]]:
         """{bus: flags} as last judged by `observe` (buses judged at least once)."""
         return {b: s.flags for b, s in sorted(self._buses.items()) if s.judged}

@@ -212,6 +212,7 @@ class PipelineStage:
         crossings = self.matcher.flush()
         passes = self.windowing.add_crossings(crossings) + self.windowing.flush()
         self._commit(passes)
+        self._health_sync.flush()   # every bus judged on the whole fleet's spectra (order-independent)
         return passes
 
     # --- output ---------------------------------------------------------------------------

@@ -149,6 +149,29 @@ def test_injected_faults_are_flagged_on_their_bus_and_nowhere_else():
                    "bus004": ("sample_dropouts",), "bus005": (), "bus006": ()}, {b: mon.metrics(b) for b in got}
 
 
+def test_the_end_of_a_stream_judges_every_bus_whatever_order_its_records_came_in(tmp_path):
+    """Bus by bus (bus002's records all before the others'): its judgements ran before there was a fleet
+    reference, so no resonance; the stream's end (the stage's flush) judges it on the whole fleet and
+    stores it — the table equals the interleaved stream's (a CI run of the demo test once lost it so)."""
+    from busride.edge.sim.faults import parse_fault
+    from busride.edge.sim.fleet import FleetSim, SimParams
+    from busride.edge.sim.scenario import apply_scenario
+    from busride.pipeline.passes.fleet import SensorHealthSync
+    from busride.storage.segments import SegmentStore
+
+    params = apply_scenario(SimParams(n_buses=7, duration_s=240, seed=3), "realistic",
+                            faults=(parse_fault("bus002:resonance@12"),))
+    recs = sorted(FleetSim(params=params).records(), key=lambda r: r.bus_id != "bus002")   # stable: per bus in order
+    st = SegmentStore(tmp_path / "s.db")
+    sync = SensorHealthSync(st)
+    for rec in recs:
+        sync.observe(rec)
+    assert "mount_resonance" not in sync.health.judged()["bus002"]       # judged before any reference existed
+    sync.flush()
+    assert sync.health.judged() == {**{f"bus00{i}": () for i in range(7)}, "bus002": ("mount_resonance",)}
+    assert {b.bus_id: b.health for b in st.buses()} == {"bus002": ("mount_resonance",)}
+
+
 def test_sync_stores_the_flags_and_reasserts_them_after_a_racing_recalibration(tmp_path):
     from busride.pipeline.passes.fleet import SensorHealthSync
     from busride.storage.segments import BusRecord, SegmentStore
