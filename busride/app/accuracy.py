@@ -180,9 +180,11 @@ def estimator_comparison(store: Any, truth_dir: str | Path, table: CalibrationTa
     ``min_passes`` such passes; default the store's min_passes) with a known true IRI. Per row
     and segment: the median over those passes and the 90 % interval of
     `pipeline.passes.aggregate.segment_interval` (the map's own rule, for the segment's length; no
-    calibration or gain SE term: a model table of no stated SE). Every row that reads the bus's
-    sensor (BRI, the ratio, the reconstruction) has the bus's fleet gain of the store divided out, as
-    the map divides it (docs/calibration.md §Fleet cross-calibration). ``ratio_model`` is the stored
+    calibration SE term: a model table of no stated SE). Every row that reads the bus's sensor (BRI,
+    the ratio, the reconstruction) has the bus's fleet gain of the store divided out, as the map
+    divides it (docs/calibration.md §Fleet cross-calibration), and its interval carries the gains' SE
+    as the map's does (the pass-share-weighted mean of the buses' `gain_se_rel`); the oracle reads no
+    sensor. ``ratio_model`` is the stored
     ratio IRI (the table the pipeline used), or ``table`` re-applied when given; the oracle maps
     the simulator's true BRI at its true speed through ``table``, or without one through the b1
     each stored pass implies (BRI / ratio IRI, at the pipeline's speed)."""
@@ -199,6 +201,7 @@ def estimator_comparison(store: Any, truth_dir: str | Path, table: CalibrationTa
     gains = _store_gains(store)
     excluded = {"no_reconstruction": 0, "no_truth_pass": 0}
     per_seg: dict[str, dict[str, list[tuple[float, float]]]] = {}
+    gain_se: dict[str, list[float]] = {}      # per segment, each pass's bus's gain SE (relative)
     for p in usable:
         if not math.isfinite(p.iri_reconstruction_m_per_km):
             excluded["no_reconstruction"] += 1
@@ -225,6 +228,7 @@ def estimator_comparison(store: Any, truth_dir: str | Path, table: CalibrationTa
         seg = per_seg.setdefault(p.segment_id, {name: [] for name in ESTIMATOR_ROWS})
         for name, v in vals.items():
             seg[name].append((float(v[0]), float(v[1])))
+        gain_se.setdefault(p.segment_id, []).append(float(gains[p.bus_id].gain_se_rel) if p.bus_id in gains else 0.0)
     rows = []
     for sid in sorted(per_seg):
         n = len(per_seg[sid]["reconstruction"])
@@ -232,10 +236,12 @@ def estimator_comparison(store: Any, truth_dir: str | Path, table: CalibrationTa
             continue
         row: dict[str, Any] = {"segment_id": sid, "passes": n, "length_m": lengths.get(sid, float("nan")),
                                "iri_true_m_per_km": truth_iri[sid]}
+        se_gain = float(np.mean(gain_se[sid]))    # linear, as the map's (aggregate.finalize)
         for name in ESTIMATOR_ROWS:
             v = np.array(per_seg[sid][name])
             med, lo, hi, _ = segment_interval(v[:, 0], v[:, 1], "reconstruction" if name == "reconstruction" else "ratio",
-                                              length_m=row["length_m"])
+                                              length_m=row["length_m"],
+                                              shared_rel=0.0 if name == "oracle_true_bri" else se_gain)
             row[name] = {"iri_m_per_km": med, "lo90": lo, "hi90": hi}
         rows.append(row)
     strata = {

@@ -316,9 +316,10 @@ def finalize(agg: SegmentAggregate, min_passes: int = DEFAULT_MIN_PASSES, confid
                 continue
             sel = inv == j
             g[sel] = bg.at(t_ns[sel])
-            # independent between buses: the median moves by the pass-share-weighted gain errors
-            se_gain += (sel.mean() * float(bg.gain_se_rel)) ** 2
-        se_gain = math.sqrt(se_gain)
+            # the pass-share-weighted gain errors, added linearly: most of a gain's SE is its group's
+            # anchor (fleet_gains), shared by every bus of the group, and a segment's buses are of one
+            # group (a shared segment is what links them); the rest (the bootstrap) is overstated
+            se_gain += sel.mean() * float(bg.gain_se_rel)
         corrected = bool(np.any(g != 1.0))
         if corrected:
             iri, bri, g_pass = iri / g, bri / g, g

@@ -16,7 +16,13 @@ eliminated in closed form (per segment a weighted mean), leaving the sparse bus 
 ``A g = r`` with ``A = diag(W_b) − W diag(1/W_s) Wᵀ`` (scipy.sparse; one bus per group pinned, then
 re-anchored). Outlying cells are down-weighted by Huber IRLS (three rounds, c = 1.345 robust σ).
 The 95 % interval per bus is a percentile bootstrap over *segments* (a segment's passes stay
-together: they share its road error), with the final weights, seeded.
+together: they share its road error), with the final weights, seeded, widened by the **anchor's own
+uncertainty**: a group anchored to its median bus is right only if that bus's reading is exact; the
+median of n buses drawn from the fleet's spread of readings s (robust SD of the fitted log gains
+around their group's median, pooled over the groups) errs by ≈ 1.2533 · s / √n (one bus alone: s).
+That error is shared by every bus of the group — so by every pass of a segment, whose buses are all of
+one group (a shared segment is what links them). Anchor buses (field-calibrated ones) are taken as
+exact: no anchor term for their group.
 """
 
 from __future__ import annotations
@@ -25,7 +31,7 @@ from dataclasses import dataclass
 from typing import Sequence
 
 import numpy as np
-from scipy import sparse
+from scipy import sparse, stats
 from scipy.sparse.csgraph import connected_components
 from scipy.sparse.linalg import spsolve
 
@@ -50,6 +56,7 @@ class FleetFit:
     segment_effect: np.ndarray
     pass_offset: np.ndarray      # y_i − s_seg(i), per input pass
     sigma: float                 # robust σ of one pass's residual y − s − g (log units)
+    anchor_se: np.ndarray | None = None   # per bus: SE of its group's anchor (log units; module doc)
 
     @property
     def gain(self) -> np.ndarray:
@@ -134,6 +141,28 @@ def fit_fleet_gains(bus: Sequence[str], segment: Sequence[str], log_iri: np.ndar
             keep = wk > 0
             draws[k], _ = _solve(bi[keep], si[keep], ybar[keep], wk[keep], nb, ns, groups, anchor)
         a = (1 - confidence) / 2
-        lo, hi = np.exp(np.quantile(draws, a, axis=0)), np.exp(np.quantile(draws, 1 - a, axis=0))
-        lo, hi = np.minimum(lo, np.exp(g)), np.maximum(hi, np.exp(g))
-    return FleetFit(list(bus_ids), g, lo, hi, passes, shared, groups, list(seg_ids), s, y - s[ps], sigma)
+        q_lo, q_hi = np.minimum(np.quantile(draws, a, axis=0), g), np.maximum(np.quantile(draws, 1 - a, axis=0), g)
+        z = float(stats.norm.ppf(1 - a))
+        anchor_se = _anchor_se(g, groups, anchor)
+        lo = np.exp(g - np.hypot(g - q_lo, z * anchor_se))
+        hi = np.exp(g + np.hypot(q_hi - g, z * anchor_se))
+    else:
+        anchor_se = _anchor_se(g, groups, anchor)
+    return FleetFit(list(bus_ids), g, lo, hi, passes, shared, groups, list(seg_ids), s, y - s[ps], sigma, anchor_se)
+
+
+def _anchor_se(g: np.ndarray, groups: np.ndarray, anchor: np.ndarray | None) -> np.ndarray:
+    """Per bus, the SE (log units) of its group's anchor (module doc): 1.2533 · s / √n for a group of n
+    buses anchored to its median, s the robust SD of the log gains around their groups' medians (pooled
+    over the groups of ≥ 2 buses); 0 for a group anchored to given buses; s for a one-bus group."""
+    out = np.zeros(g.size)
+    dev = np.concatenate([g[groups == k] - np.median(g[groups == k]) for k in np.unique(groups)
+                          if np.sum(groups == k) >= 2] or [np.zeros(0)])
+    spread = _MAD * float(np.median(np.abs(dev))) if dev.size else 0.0
+    for k in np.unique(groups):
+        sel = groups == k
+        if anchor is not None and (sel & anchor).any():
+            continue
+        n = int(sel.sum())
+        out[sel] = spread if n == 1 else 1.2533 * spread / np.sqrt(n)
+    return out

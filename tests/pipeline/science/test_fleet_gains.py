@@ -43,6 +43,27 @@ def test_gains_recovered_and_bootstrap_interval_covers():
     assert hits / n >= 0.80          # nominal 95 %; the anchor's own noise is shared by all buses
 
 
+def test_the_interval_holds_the_absolute_gain_with_the_anchors_uncertainty():
+    """Against each bus's absolute gain (not its gain relative to the fleet's median bus): the median bus
+    is no exact reference, and the interval carries that (fleet_gains module doc). Log gains uniform
+    ±0.1: the median of 20 buses errs with SE 1 / (2 f(0) √n) = 0.1 / √20 = 0.022 (the plain-SD formula
+    would say 0.016). The anchor's error is the whole fleet's, so a fleet is covered all or nothing."""
+    hits = n = 0
+    se = []
+    for seed in range(12):
+        bus, seg, y, g = _fleet(seed=seed)
+        fit = fit_fleet_gains(bus, seg, y, bootstrap=50, seed=seed)
+        assert np.all(fit.gain_ci_high / fit.gain >= np.exp(1.95 * fit.anchor_se))
+        se.append(fit.anchor_se[0])
+        truth = np.exp(g)
+        hits += int(np.sum((fit.gain_ci_low <= truth) & (truth <= fit.gain_ci_high)))
+        n += truth.size
+    assert np.mean(se) == pytest.approx(0.1 / np.sqrt(20), rel=0.25)
+    assert 0.80 <= hits / n <= 0.99, hits / n
+    anchored = fit_fleet_gains(bus, seg, y, bootstrap=20, anchor_buses=["b03", "b07"])
+    assert np.all(anchored.anchor_se == 0.0)      # anchor buses are taken as exact
+
+
 def test_a_bus_that_shares_nothing_is_its_own_group():
     bus, seg, y, g = _fleet(noise=0.0)
     fit = fit_fleet_gains(bus + ["lonely"] * 3, seg + ["nowhere"] * 3, np.append(y, [1.0, 1.0, 1.0]), bootstrap=0)
