@@ -882,7 +882,9 @@ def main() -> None:
         if not args.no_two:
             # two workers: from the one-worker maximum upwards (the smaller sizes say nothing new)
             b1 = best["buses"] if best else fleets[0]
-            sizes2 = [b1] + [s for s in fleets if s > b1] if args.quick else [b1, int(b1 * 1.4), int(b1 * 1.8), int(b1 * 2.5)]
+            # ×1.4 steps until one fails (a sustained ×2.5 is not the ceiling: the ramp used to stop there)
+            sizes2 = [b1] + [s for s in fleets if s > b1] if args.quick else \
+                [int(b1 * 1.4 ** k) for k in range(12) if b1 * 1.4 ** k <= 12000]
             best2 = ramp(sizes2, 2, results["steps_2_workers"])
         allsteps = results["steps"] + results["steps_2_workers"]
         if args.plateau_only:

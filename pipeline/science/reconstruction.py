@@ -90,14 +90,24 @@ class Reconstruction:
     elevation_m: np.ndarray = field(repr=False)     # reconstructed road profile in the band
 
 
-def _golden_car_gain(n: np.ndarray) -> np.ndarray:
-    """|z_s' − z_u'| per unit slope at spatial frequency n, including the 250 mm moving average."""
+@lru_cache(maxsize=1)
+def _golden_car_poles() -> tuple[np.ndarray, np.ndarray]:
+    """The golden car's z_s' − z_u' response to slope in partial fractions: Σ_k r_k / (jω − λ_k), λ the
+    eigenvalues of A and r_k = (V[0,k] − V[2,k]) · (V⁻¹ b)_k (A = V Λ V⁻¹, distinct poles)."""
     a, b = golden_car_matrices()
-    w = 2 * np.pi * SPEED_MPS * n
-    # solve (jωI − A) x = b for every ω at once
-    m = 1j * w[:, None, None] * np.eye(4)[None] - a[None]
-    x = np.linalg.solve(m, np.broadcast_to(b, (n.size, 4))[..., None])[..., 0]
-    return np.abs(x[:, 0] - x[:, 2]) * np.abs(np.sinc(BASE_M * n))
+    lam, v = np.linalg.eig(a)
+    c = np.linalg.solve(v, b.astype(complex))
+    return lam, (v[0] - v[2]) * c
+
+
+def _golden_car_gain(n: np.ndarray) -> np.ndarray:
+    """|z_s' − z_u'| per unit slope at spatial frequency n, including the 250 mm moving average.
+    (jωI − A)⁻¹ b by the poles, not a 4 × 4 solve per frequency: the same to ≈ 1e-13, a quarter of a
+    reconstruction's time less (one such gain per pass, on its record's own frequency grid)."""
+    lam, r = _golden_car_poles()
+    w = 2 * np.pi * SPEED_MPS * np.asarray(n, float)
+    x = (r[None, :] / (1j * w[:, None] - lam[None, :])).sum(axis=1)
+    return np.abs(x) * np.abs(np.sinc(BASE_M * n))
 
 
 @lru_cache(maxsize=1)

@@ -266,3 +266,14 @@ def test_the_seat_position_holds_when_the_speed_varies_within_the_pass():
         truth = iri_intervals(elev, DX, 70.0, start_index=int(round(60.0 / DX))).intervals[0].iri_m_per_km
         errs.append(r.iri_m_per_km / truth - 1)
     assert np.max(np.abs(errs)) <= 0.02, errs
+
+
+def test_the_golden_car_gain_by_its_poles_equals_the_direct_solve():
+    """The band correction's golden-car gain (partial fractions over the poles, computed per pass) against
+    `iri.golden_car_response`, the per-wavelength 4 × 4 solve that test_iri holds to ASTM E1926."""
+    from busride.pipeline.science.iri import BASE_M, golden_car_response
+    from busride.pipeline.science.reconstruction import _golden_car_gain
+
+    n = np.geomspace(0.01, 10.0, 400)
+    ref = golden_car_response(1.0 / n) * np.abs(np.sinc(BASE_M * n))
+    assert _golden_car_gain(n) == pytest.approx(ref, rel=1e-9, abs=1e-13)
