@@ -6,6 +6,10 @@
   exact 6-state simulation and the W_k weighting for BRI — for 1 bus and for a batch of buses,
   vs raw ``lfilter`` (6th order) + ``sosfilt`` (W_k, 4 sections) over the same samples.
 
+* Profile reconstruction: ms of CPU per pass (`reconstruction.reconstruct_iri`, a 150 m record at
+  9 m/s and 750 Hz — 12 500 samples, the seat 1 m ahead on 5.9 m), vs a raw ``rfft`` + ``irfft`` of
+  the same record (the least a deconvolution does).
+
 Run: ``PYTHONPATH=. python bench/bench_science.py [--km 20] [--buses 64]`` (short by default).
 ``--transient`` instead measures the start-up transient policy (docs/science.md): BRI of a 100 m
 piece simulated alone (at rest / with the run-in) against the same 100 m inside a longer run.
@@ -85,6 +89,30 @@ def main() -> None:
         print(f"quarter-bus + W_k BRI, {n_bus} bus(es) at {args.speed_kmh:g} km/h, {fs:g} Hz: "
               f"{bus_s / t_sim:,.0f} bus-s per CPU-s (goal ≥ 1,000); raw lfilter(6)+sosfilt(W_k) on the same "
               f"samples: {bus_s / t_raw:,.0f} bus-s/s; ratio {t_raw / t_sim:.2f}")
+
+    reconstruction_timing()
+
+
+def reconstruction_timing(n_runs: int = 50) -> None:
+    from busride.pipeline.science.quarter_bus import QuarterBusParams, seat_acceleration_at
+    from busride.pipeline.science.reconstruction import reconstruct_iri
+
+    rng = np.random.default_rng(0)
+    dx, fs, v = 0.05, 750.0, 9.0
+    elev = generate_profile(260.0, dx, gd_n0=64e-6, waviness=2.0, seed=rng)
+    x = v * np.arange(int(250.0 / v * fs)) / fs
+    acc = seat_acceleration_at(elev, dx, x, fs, QuarterBusParams.paper()) + rng.normal(0, 0.02, x.size)
+    sel = (x >= 40.0) & (x <= 190.0)
+    rec, x0 = acc[sel], float(x[sel][0])
+
+    def one() -> None:
+        reconstruct_iri(rec, fs, v, 70.0, 170.0, x0_m=x0, noise_m_s2=0.02, seat_ahead_m=1.0, wheelbase_m=5.9)
+
+    one()   # warm the caches (the golden car's poles, the band correction's quadrature)
+    t = _best(lambda: [one() for _ in range(n_runs)]) / n_runs
+    t_raw = _best(lambda: [np.fft.irfft(np.fft.rfft(rec), n=rec.size) for _ in range(n_runs)]) / n_runs
+    print(f"profile reconstruction, one pass ({rec.size:,}-sample record at {fs:g} Hz): {1e3 * t:.2f} ms of CPU; "
+          f"raw rfft + irfft of the same record: {1e3 * t_raw:.3f} ms; ratio {t_raw / t:.3f}")
 
 
 if __name__ == "__main__":
