@@ -316,6 +316,17 @@ def role_sut(args) -> None:
     rss_ready = proc_rss_mb()
     print("ready", flush=True)
     stop = threading.Event()
+    snaps: list = []          # --tracemalloc: (time, snapshot) every 60 s, the last three kept
+    if args.tracemalloc:
+        import tracemalloc
+
+        tracemalloc.start(4)
+
+        def snapper():
+            while not stop.wait(60.0):
+                snaps.append((time.time(), tracemalloc.take_snapshot()))
+                del snaps[:-3]
+        threading.Thread(target=snapper, daemon=True).start()
 
     def report():
         while not stop.is_set():
@@ -342,6 +353,16 @@ def role_sut(args) -> None:
            "queue_full": c.get("queue_full", 0), "quarantined": svc.stats()["quarantined"], "passes": stage.stats["passes"],
            "lat": store.lat, "proc": store.proc, "matcher": dict(stage.matcher.stats),
            "archive_mb": sum(f.stat().st_size for f in (d / "archive").glob("*.mcap")) / 1e6}
+    if args.tracemalloc and snaps:
+        import tracemalloc
+
+        t1, last = time.time(), tracemalloc.take_snapshot()
+        t0, first = snaps[0] if len(snaps) < 2 else snaps[-2]
+        lines = [f"allocations grown over the last {t1 - t0:.0f} s (tracemalloc, 4 frames; top 15 by growth):"]
+        for st in last.compare_to(first, "traceback")[:15]:
+            lines.append(f"{st.size_diff / 1e3:+10.1f} kB ({st.count_diff:+d} blocks)  " +
+                         " <- ".join(f"{fr.filename.rsplit('/', 2)[-1]}:{fr.lineno}" for fr in st.traceback))
+        out["tracemalloc"] = "\n".join(lines)
     if prof is not None:
         import io
         import pstats
@@ -380,9 +401,10 @@ SUT_OPTS: list[str] = []  # options the orchestrator passes through to the syste
 
 
 def run_step(ep: str, router_pid: int, n: int, seconds: float, warm: float, block_s: float, handoff: str,
-             profile: bool = False) -> dict:
+             profile: bool = False, trace: bool = False) -> dict:
     with tempfile.TemporaryDirectory(prefix="bench-fleet-") as td:
-        sut = _spawn("sut", "--connect", ep, "--dir", td, "--handoff", handoff, *(["--profile"] if profile else []), *SUT_OPTS)
+        sut = _spawn("sut", "--connect", ep, "--dir", td, "--handoff", handoff, *(["--profile"] if profile else []),
+                     *(["--tracemalloc"] if trace else []), *SUT_OPTS)
         sq = _reader(sut)
         gen = _spawn("loadgen", "--connect", ep, "--buses", str(n), "--seconds", str(warm + seconds), "--block-s", str(block_s))
         time.sleep(1.0)  # let the subscriber / publisher interest settle
@@ -442,6 +464,9 @@ def run_step(ep: str, router_pid: int, n: int, seconds: float, warm: float, bloc
         "sut_cpu_core": (b["cpu_s"] - a["cpu_s"]) / wall,
         "rss_mb": b["rss_mb"], "rss_ready_mb": final["rss_ready_mb"],
         "rss_growth_kb_per_bus_s": (b["rss_mb"] - a["rss_mb"]) / wall / n * 1e3,
+        "traffic_s": b["t"] - t_start,
+        "rss_per_bus_mb_by_process": {"sut": (b["rss_mb"] - final["rss_ready_mb"]) / n},
+        "rss_growth_last_kb_per_bus_s": _late_growth([dict(r, rss_by={"sut": r["rss_mb"]}) for r in win], n),
         "lag_p50_s": pct(lag, 50), "lag_max_s": max(lag) if lag else float("nan"),
         "lag_growth_s": (np.mean(lag[half:]) - np.mean(lag[:half])) if half else 0.0,
         "drain_s": (drained_at - t_gen_end) if drained_at else float("inf"),
@@ -451,7 +476,7 @@ def run_step(ep: str, router_pid: int, n: int, seconds: float, warm: float, bloc
         "lat_p50_s": pct(lat, 50), "lat_p90_s": pct(lat, 90), "lat_p99_s": pct(lat, 99),
         "lat_le5_frac": float(np.mean(lat <= 5.0)) if len(lat) else float("nan"),
         "proc_p50_s": pct(final["proc"], 50), "proc_p99_s": pct(final["proc"], 99), "archive_mb": final["archive_mb"],
-        "matcher": final["matcher"], "profile": final.get("profile"),
+        "matcher": final["matcher"], "profile": final.get("profile"), "tracemalloc": final.get("tracemalloc"),
     }
     res["sustained"] = bool(lost == 0 and res["queue_full"] == 0 and res["quarantined"] == 0 and final["delivered"] >= final["archived"]
                             and res["gen_max_late_s"] < 0.5 and res["lag_growth_s"] < 0.5 and res["drain_s"] <= 5.0)
@@ -720,6 +745,8 @@ def _plateau_step(args, best: dict | None, retain_s: float, step, results: dict)
     r["plateau_step"] = True
     results["steps" if w == 1 else "steps_2_workers"].append(r)
     print(_fmt_step(r), flush=True)
+    if r.get("tracemalloc"):
+        print(r["tracemalloc"], flush=True)
     mb, measured = _plateau([r], retain_s)
     results["memory_per_bus_mb_plateau"] = mb
     results["memory_plateau_measured"] = measured
@@ -767,6 +794,8 @@ def main() -> None:
     ap.add_argument("--wiring", choices=["run", "inproc"], default="run",
                     help="run = `busride run` processes with TOML configs (the production wiring, default); inproc = "
                          "one benchmark process wiring IngestService + PipelineStage itself (needed for --profile)")
+    ap.add_argument("--tracemalloc", action="store_true",
+                    help="(--wiring inproc) the plateau step's allocations that grew over its last 60–120 s, by traceback")
     ap.add_argument("--profile", action="store_true", help="cProfile the ingest worker thread (ingest + pipeline) at the "
                     "largest step tried and print its top functions (implies --wiring inproc)")
     ap.add_argument("--quick", action="store_true", help="short ramp (200, 600 buses; 8 s windows; no refinement; memory "
@@ -846,7 +875,8 @@ def main() -> None:
 
     def step(n: int, workers: int = 1, secs: float = seconds, profile: bool = False) -> dict:
         if args.wiring == "inproc":
-            r = run_step(ep, router.pid, n, secs, args.warm, args.block_s, args.handoff, profile=profile)
+            r = run_step(ep, router.pid, n, secs, args.warm, args.block_s, args.handoff, profile=profile,
+                         trace=args.tracemalloc and secs > seconds)   # the plateau step only
             r["workers"] = 1
             return r
         return run_step_run(ep, router.pid, n, secs, args.warm, args.block_s, net, workers)

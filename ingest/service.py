@@ -472,7 +472,7 @@ class IngestService:
         assert st.start_pending is not None
         first, _ = st.start_pending
         st.start_pending = None
-        t_after = st.recent.info.get(first, (0, b""))[0]
+        t_after = st.recent.time_of(first) or 0
         for a, b in st.seen.union(st.gaps).missing_within(1, first - 1):
             self._record_gap(st, a, b, "before_first", now_ns, 0, t_after)
 

@@ -16,14 +16,18 @@ message is judged against what the stream has *recently* shown:
 An identity failure never changes the stream's state and is never confirmed: the message is
 quarantined, the bus keeps it in its spool, so if ingest was the one that was wrong nothing is lost.
 
-Memory per stream is bounded: `RECENT` entries of (t_ns, 8-byte hash) — ~0.5 MB worst case at the
-default 4096, in practice far less (evicted lowest seq first).
+Memory per stream is bounded: `RECENT` entries of (seq, t_ns, 8-byte hash) in three flat 64-bit
+arrays — 24 B an entry, 98 kB per stream at the default 4096 (evicted lowest seq first). A stream
+reaches it after 4096 messages (68 min at one block per second); as Python objects (a sorted list
+of ints and a dict of (t_ns, bytes) tuples) the same entries took ≈ 200 B each, ≈ 0.8 MB per stream
+— more than the whole per-bus memory budget of issue 13 once a fleet had run for an hour.
 """
 
 from __future__ import annotations
 
 import bisect
 import hashlib
+from array import array
 from dataclasses import dataclass, field
 
 #: How far ahead of the stream's highest seq a message may be (an edge discards at most what its
@@ -47,32 +51,47 @@ def hex16(h: bytes) -> str:
 
 @dataclass
 class Recent:
-    """The last `RECENT` accepted seqs of one stream with their event time and payload hash."""
+    """The last `RECENT` accepted seqs of one stream with their event time and payload hash: three
+    parallel flat arrays, sorted by seq (module doc: 24 B an entry)."""
 
     limit: int = RECENT
-    seqs: list[int] = field(default_factory=list)  # sorted
-    info: dict[int, tuple[int, bytes]] = field(default_factory=dict)  # seq -> (t_ns, hash8)
+    seqs: array = field(default_factory=lambda: array("Q"))     # sorted (seq is a uint64 on the wire)
+    times: array = field(default_factory=lambda: array("q"))    # t_ns of seqs[i]
+    hashes: array = field(default_factory=lambda: array("q"))   # the 8-byte hash of seqs[i], as a signed int
+
+    def _index(self, seq: int) -> int | None:
+        i = bisect.bisect_left(self.seqs, seq)
+        return i if i < len(self.seqs) and self.seqs[i] == seq else None
 
     def add(self, seq: int, t_ns: int, h: bytes) -> None:
-        if seq in self.info:
+        i = bisect.bisect_left(self.seqs, seq)
+        if i < len(self.seqs) and self.seqs[i] == seq:
             return
-        bisect.insort(self.seqs, seq)
-        self.info[seq] = (t_ns, h)
+        self.seqs.insert(i, seq)
+        self.times.insert(i, t_ns)
+        self.hashes.insert(i, int.from_bytes(h[:8].ljust(8, b"\0"), "big", signed=True))
         if len(self.seqs) > self.limit:
-            del self.info[self.seqs.pop(0)]
+            for a in (self.seqs, self.times, self.hashes):
+                a.pop(0)
+
+    def __len__(self) -> int:
+        return len(self.seqs)
 
     def hash_of(self, seq: int) -> bytes | None:
-        e = self.info.get(seq)
-        return None if e is None else e[1]
+        i = self._index(seq)
+        return None if i is None else self.hashes[i].to_bytes(8, "big", signed=True)
+
+    def time_of(self, seq: int) -> int | None:
+        """The event time of ``seq`` if it is among the recent ones."""
+        i = self._index(seq)
+        return None if i is None else self.times[i]
 
     def neighbours(self, seq: int) -> tuple[tuple[int, int] | None, tuple[int, int] | None]:
         """((seq, t) of the nearest recent seq below, the nearest above), each None if absent."""
         i = bisect.bisect_left(self.seqs, seq)
-        below = self.seqs[i - 1] if i > 0 else None
         j = i + 1 if i < len(self.seqs) and self.seqs[i] == seq else i
-        above = self.seqs[j] if j < len(self.seqs) else None
-        return ((below, self.info[below][0]) if below is not None else None,
-                (above, self.info[above][0]) if above is not None else None)
+        return ((self.seqs[i - 1], self.times[i - 1]) if i > 0 else None,
+                (self.seqs[j], self.times[j]) if j < len(self.seqs) else None)
 
 
 def implausible(recent: Recent, highest: int | None, seq: int, t_ns: int, *, window: int = SEQ_WINDOW,
