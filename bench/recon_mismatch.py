@@ -127,8 +127,9 @@ FACTORS = {
 }
 
 
-def passes(name: str, n_pass: int, seed: int) -> np.ndarray:
-    """(n, 4): estimate, 1 σ, true IRI, mean speed (km/h) of each reconstructed pass."""
+def passes(name: str, n_pass: int, seed: int, draw=draw_bus) -> np.ndarray:
+    """(n, 4): estimate, 1 σ, true IRI, mean speed (km/h) of each reconstructed pass. ``draw``: the
+    half-bus of pass i of a drawn (spread > 0) half-bus row, ``draw(seed, i, spread)``."""
     geo = name.startswith("geo_")
     name = name.removeprefix("geo_")
     model, spread, wav, road, wander, gain, restart = FACTORS[name][:7]
@@ -152,7 +153,7 @@ def passes(name: str, n_pass: int, seed: int) -> np.ndarray:
             acc = quarter_seat(elev, x, quarter_draw(bus_rng, spread) if spread else QuarterBusParams.paper())
         else:
             over = dict((k, float(v)) for k, v in (kv.split("=") for kv in model[5:].split(",") if kv))
-            acc = half_seat(elev, x, draw_bus(seed, i, spread) if spread else HalfBusParams(**over))
+            acc = half_seat(elev, x, draw(seed, i, spread) if spread else HalfBusParams(**over))
         acc = gain * acc + np.random.default_rng([seed, i, 9]).normal(0, NOISE, acc.size)
         sel = (x >= SEG[0] - 30) & (x <= SEG[1] + 20)
         xs = x[sel]
@@ -237,22 +238,16 @@ def parameter_groups(n_pass: int, seed: int) -> None:
     """Which of a ±5 % half-bus's parameters make its error: each group drawn alone (`draw_bus`'s
     draw, the other parameters nominal), read with the seat geometry, at w 1.85 and 45–55 km/h
     (the realistic demo's worst goal segments) and at w 3.0."""
-    global draw_bus
-    full = draw_bus
     print("\nhalf-bus parameter groups drawn ±5 % alone (class B, 100 m, seat geometry known):")
-    try:
-        for group, names in PARAMETER_GROUPS.items():
-            def one_group(s: int, i: int, spread: float = 0.05, names: set = names) -> HalfBusParams:
-                b = full(s, i, spread)
-                return replace(HalfBusParams(), **{k: getattr(b, k) for k in names})
-            draw_bus = one_group
-            for w in (1.85, 3.0):
-                name = f"group_{group}_w{w}"
-                FACTORS[name] = ("half", 0.05, (w, w), "B", 0.0, 1.0, False, (45.0, 55.0))
-                r = summary(passes("geo_" + name, n_pass, seed))
-                print(f"{name:24s} {r['passes']:6d} {100 * r['bias']:+7.1f}% {100 * r['med']:8.1f}% {100 * r['p90']:8.1f}%")
-    finally:
-        draw_bus = full
+    for group, names in PARAMETER_GROUPS.items():
+        def one_group(s: int, i: int, spread: float, names: set = names) -> HalfBusParams:
+            b = draw_bus(s, i, spread)
+            return replace(HalfBusParams(), **{k: getattr(b, k) for k in names})
+        for w in (1.85, 3.0):
+            name = f"group_{group}_w{w}"
+            FACTORS[name] = ("half", 0.05, (w, w), "B", 0.0, 1.0, False, (45.0, 55.0))
+            r = summary(passes("geo_" + name, n_pass, seed, draw=one_group))
+            print(f"{name:24s} {r['passes']:6d} {100 * r['bias']:+7.1f}% {100 * r['med']:8.1f}% {100 * r['p90']:8.1f}%")
     print("one half-bus with the seat + passenger mass m_p × 0.95 / 1 / 1.05 (45–55 km/h), median error:")
     for w in (1.85, 3.0):
         cells = []
@@ -260,11 +255,8 @@ def parameter_groups(n_pass: int, seed: int) -> None:
             bus = replace(HalfBusParams(), m_p=HalfBusParams().m_p * fac)
             name = f"m_p_x{fac}_w{w}"
             FACTORS[name] = ("half", 0.05, (w, w), "B", 0.0, 1.0, False, (45.0, 55.0))
-            draw_bus = lambda s, i, spread=0.05, bus=bus: bus   # noqa: E731 — every pass by this one bus
-            try:
-                cells.append(f"× {fac}: {100 * summary(passes('geo_' + name, n_pass, seed))['bias']:+.1f} %")
-            finally:
-                draw_bus = full
+            every_pass = lambda s, i, spread, bus=bus: bus   # noqa: E731 — every pass by this one bus
+            cells.append(f"× {fac}: {100 * summary(passes('geo_' + name, n_pass, seed, draw=every_pass))['bias']:+.1f} %")
         print(f"  w {w}: " + ", ".join(cells))
 
 

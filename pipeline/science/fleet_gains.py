@@ -132,6 +132,7 @@ def fit_fleet_gains(bus: Sequence[str], segment: Sequence[str], log_iri: np.ndar
     sigma = float(_MAD * np.median(np.abs(resid - np.median(resid)))) if y.size else float("nan")
     lo = np.full(nb, np.nan)
     hi = np.full(nb, np.nan)
+    anchor_se = _anchor_se(g, groups, anchor)
     if bootstrap > 0 and ns > 1:
         rng = np.random.default_rng(seed)
         draws = np.empty((bootstrap, nb))
@@ -143,11 +144,8 @@ def fit_fleet_gains(bus: Sequence[str], segment: Sequence[str], log_iri: np.ndar
         a = (1 - confidence) / 2
         q_lo, q_hi = np.minimum(np.quantile(draws, a, axis=0), g), np.maximum(np.quantile(draws, 1 - a, axis=0), g)
         z = float(stats.norm.ppf(1 - a))
-        anchor_se = _anchor_se(g, groups, anchor)
         lo = np.exp(g - np.hypot(g - q_lo, z * anchor_se))
         hi = np.exp(g + np.hypot(q_hi - g, z * anchor_se))
-    else:
-        anchor_se = _anchor_se(g, groups, anchor)
     return FleetFit(list(bus_ids), g, lo, hi, passes, shared, groups, list(seg_ids), s, y - s[ps], sigma, anchor_se)
 
 

@@ -102,8 +102,9 @@ def _golden_car_poles() -> tuple[np.ndarray, np.ndarray]:
 
 def _golden_car_gain(n: np.ndarray) -> np.ndarray:
     """|z_s' − z_u'| per unit slope at spatial frequency n, including the 250 mm moving average.
-    (jωI − A)⁻¹ b by the poles, not a 4 × 4 solve per frequency: the same to ≈ 1e-13, a quarter of a
-    reconstruction's time less (one such gain per pass, on its record's own frequency grid)."""
+    (jωI − A)⁻¹ b by the poles, not a 4 × 4 solve per frequency: the same within 1e-9 relative (1e-14
+    absolute, where the gain is near 0), a third of a reconstruction's time less (one such gain per
+    pass, on its record's own frequency grid; bench/bench_science.py)."""
     lam, r = _golden_car_poles()
     w = 2 * np.pi * SPEED_MPS * np.asarray(n, float)
     x = (r[None, :] / (1j * w[:, None] - lam[None, :])).sum(axis=1)
