@@ -88,7 +88,8 @@ def role_loadgen(args) -> None:
     total_s = args.seconds
     rng = np.random.default_rng(1)
     trace_of = np.arange(n) % len(traces)
-    phase = np.array([rng.integers(0, max(1, len(traces[k]) - int(total_s) - 2)) for k in trace_of])
+    # any phase of the there-and-back loop (fleet_traffic.trace_index): every bus keeps moving, whatever the step's length
+    phase = np.array([rng.integers(0, max(1, 2 * (len(traces[k]) - 1))) for k in trace_of])
     buses = [ft.bus_id(b) for b in range(n)]
     kacc = [wire.key(ft.FLEET, b, "accel") for b in buses]
     kgps = [wire.key(ft.FLEET, b, "gps") for b in buses]

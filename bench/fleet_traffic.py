@@ -1,6 +1,6 @@
 """Pre-generated fleet traffic for bench_fleet.py: the expensive encoding is done once.
 
-* Acceleration: M distinct 1 s (or block_s) blocks of 750 Hz float32 samples. An ``AccelBlock``
+* Acceleration: M (64) distinct 1 s (or block_s) blocks of 750 Hz float32 samples. An ``AccelBlock``
   serialises its fields in field-number order and the per-message fields (timestamp, bus_id, seq,
   t0_ns: numbers 1–6) all come before ``samples`` (10) and the block statistics (11–14), so a
   payload is ``head(bus, seq, t0) + tail(block)``: the tail (3 kB) is encoded once per block, the head
@@ -8,7 +8,11 @@
   `busride.wire.encode_accel` — ingest sees exactly what a real edge sends.
 * GPS: traces along real bus routes of the Singapore extract fixture (busride.pipeline.matching.synth:
   speed profile with stops, 7 m GPS noise), several noise seeds per route. Bus b drives trace
-  ``b % K`` from its own phase; the fix payload is encoded per message (≈ 15 µs).
+  ``b % K`` from its own phase, **there and back** (`trace_index`: at the trace's end the bus turns
+  and drives it in reverse, then again forward), so a step longer than a trace (230–679 s) measures
+  a moving fleet: before, a bus parked at its trace's last fix and, standing, kept the windowing's
+  whole retention window of samples — the memory-plateau step measured parked buses. The fix payload
+  is encoded per message (≈ 15 µs).
 """
 
 from __future__ import annotations
@@ -53,7 +57,10 @@ def _head(bus: str, seq: int, t0_ns: int) -> bytes:
 class AccelTemplates:
     """M pre-encoded sample blocks; ``payload(k, bus, seq, t0_ns)`` splices a full AccelBlock."""
 
-    def __init__(self, m: int = 16, block_s: float = 1.0, seed: int = 0) -> None:
+    # 64, not 16: a bus cycles through the templates and the sensor-health spectrum takes every second
+    # block, so each bus's spectrum is the mean of m / 2 fixed noise draws — with 8 draws its random
+    # peaks reached ×3 over the fleet's median and raised mount_resonance on half the bench fleet.
+    def __init__(self, m: int = 64, block_s: float = 1.0, seed: int = 0) -> None:
         rng = np.random.default_rng(seed)
         n = int(round(block_s * RATE_HZ))
         # seat-like vertical vibration: a few body/wheel-hop tones + broadband noise, ~0.3–0.6 m/s² rms
@@ -108,7 +115,18 @@ def make_traces(net, seeds: int = 3, v_mps: float = 9.0) -> list[Trace]:
     return out
 
 
+def trace_index(n: int, i: int) -> tuple[int, bool]:
+    """Fix ``i`` of a bus driving an ``n``-fix trace there and back: (index into the trace, reversed?)."""
+    if n < 2:
+        return 0, False
+    j = int(i) % (2 * (n - 1))
+    return (j, False) if j < n else (2 * (n - 1) - j, True)
+
+
 def gps_payload(tr: Trace, i: int, bus: str, seq: int, t_ns: int) -> bytes:
-    i = min(i, len(tr) - 1)
-    return wire.encode_gps(bus, seq, t_ns, float(tr.lat[i]), float(tr.lon[i]), speed_mps=float(tr.speed[i]),
-                           course_deg=float(tr.course[i]) if math.isfinite(tr.course[i]) else math.nan, hdop=0.9)
+    k, back = trace_index(len(tr), i)
+    course = float(tr.course[k])
+    if math.isfinite(course) and back:
+        course = (course + 180.0) % 360.0
+    return wire.encode_gps(bus, seq, t_ns, float(tr.lat[k]), float(tr.lon[k]), speed_mps=float(tr.speed[k]),
+                           course_deg=course if math.isfinite(course) else math.nan, hdop=0.9)
