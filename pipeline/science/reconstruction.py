@@ -55,8 +55,7 @@ from typing import TYPE_CHECKING
 
 import numpy as np
 from numpy.typing import ArrayLike
-from scipy.signal import welch
-from scipy.signal.windows import tukey
+from scipy.signal.windows import hann, tukey
 
 from busride.core.errors import UserError
 from busride.pipeline.science.iri import BASE_M, SPEED_MPS, golden_car_matrices, rectified_slope
@@ -147,10 +146,29 @@ def _log_taper(f: np.ndarray, lo: float, hi: float, octaves: float) -> np.ndarra
     return np.where(d <= 0, 1.0, np.where(d >= 1, 0.0, 0.5 * (1 + np.cos(np.pi * np.clip(d, 0, 1)))))
 
 
+@lru_cache(maxsize=8)
+def _hann(n: int) -> np.ndarray:
+    return hann(n, sym=False)
+
+
+def _welch(x: np.ndarray, fs: float, nperseg: int) -> tuple[np.ndarray, np.ndarray]:
+    """`scipy.signal.welch(x, fs, nperseg=nperseg)` (periodic Hann, 50 % overlap, each frame's mean
+    removed, one-sided density), the frames as one strided array and one rfft call: the same values
+    (tested against scipy to 1e-12) at a fifth of the time — scipy's general STFT machinery was
+    ≈ 0.8 ms of a ≈ 1.9 ms reconstruction (bench/bench_science.py)."""
+    step = nperseg - nperseg // 2
+    frames = np.lib.stride_tricks.sliding_window_view(x, nperseg)[::step]
+    w = _hann(nperseg)
+    spec = np.fft.rfft((frames - frames.mean(axis=1, keepdims=True)) * w, axis=1)
+    p = (spec.real**2 + spec.imag**2).mean(axis=0) / (fs * float(np.sum(w * w)))
+    p[1: None if nperseg % 2 else -1] *= 2.0   # one-sided: every bin but DC (and Nyquist, n even) twice
+    return np.fft.rfftfreq(nperseg, 1.0 / fs), p
+
+
 def _usable_band(acc: np.ndarray, fs: float, noise: float, f_top: float, snr: float) -> tuple[float, float]:
     """The contiguous run around 2 Hz where the signal PSD ≥ snr × the noise PSD, within [0.3, f_top]."""
     nper = int(min(acc.size, max(64, 2 ** int(np.log2(fs * 4)))))
-    f, p = welch(acc, fs, nperseg=nper)
+    f, p = _welch(acc, fs, nper)
     ok = (f >= F_MIN_HZ) & (f <= f_top)
     if noise > 0:
         ok &= p >= snr * 2 * noise**2 / fs
@@ -214,10 +232,11 @@ def reconstruct_iri(acc_m_s2: ArrayLike, fs_hz: float, speed_mps: float | ArrayL
     f = np.fft.rfftfreq(acc.size, 1 / fs_hz)
     band_t = _log_taper(f, f_lo, f_hi, edge_octaves)
     # the corners' dynamics in time (the quarter-bus); the seat's position below, in space
-    h = transfer_function(params, f)
-    inv = np.zeros_like(h)
+    # (only in the band: ≈ 4 % of the record's bins at 750 Hz, and the transfer function was a
+    # fifth of a reconstruction's time on all of them)
+    inv = np.zeros(f.size, complex)
     live = band_t > 0
-    inv[live] = band_t[live] / h[live]
+    inv[live] = band_t[live] / transfer_function(params, f[live])
     zr_t = np.fft.irfft(np.fft.rfft(a) * inv, n=acc.size)
 
     # 3: onto the spatial grid; undo the tyre patch average — and the seat's mix of the rear and
@@ -272,13 +291,12 @@ def reconstruct_iri(acc_m_s2: ArrayLike, fs_hz: float, speed_mps: float | ArrayL
 
     # Uncertainty: noise through the inverse and the golden car, band extrapolation, model floor.
     # Noise PSD of the reconstructed slope at spatial frequency n: (2σ²/fs)·|T/H|²·v·(2πn)²/sinc².
-    fq = nq * v_mean
-    hq = np.abs(_seat_transfer(params, fq, v_mean, seat_ahead_m, wheelbase_m))
-    tyre_q = np.abs(np.sinc(params.tyre_base_m * nq))
-    with np.errstate(divide="ignore", invalid="ignore"):
-        noise_slope = np.where(t_q > 0, (2 * noise_m_s2**2 / fs_hz) * (t_q / hq) ** 2 * v_mean
-                               * (2 * np.pi * nq) ** 2 / tyre_q**2, 0.0)
-    p_noise = float(np.sum(g2 * noise_slope * dn))
+    inq = t_q > 0    # the noise passes the inverse only in the band
+    nqi = nq[inq]
+    hq = np.abs(_seat_transfer(params, nqi * v_mean, v_mean, seat_ahead_m, wheelbase_m))
+    tyre_q = np.abs(np.sinc(params.tyre_base_m * nqi))
+    noise_slope = (2 * noise_m_s2**2 / fs_hz) * (t_q[inq] / hq) ** 2 * v_mean * (2 * np.pi * nqi) ** 2 / tyre_q**2
+    p_noise = float(np.sum(g2[inq] * noise_slope * dn[inq]))
     ratio = p_noise / max(p_band, 1e-300)
     n_eff = max((end_m - start_m) / 2.0, 1.0)
     rel = np.sqrt((ratio / 2) ** 2 + ratio / n_eff + (0.25 * (1 - fraction)) ** 2 + model_rel**2)

@@ -277,3 +277,19 @@ def test_the_golden_car_gain_by_its_poles_equals_the_direct_solve():
     n = np.geomspace(0.01, 10.0, 400)
     ref = golden_car_response(1.0 / n) * np.abs(np.sinc(BASE_M * n))
     assert _golden_car_gain(n) == pytest.approx(ref, rel=1e-9, abs=1e-13)
+
+
+@pytest.mark.parametrize("n, nperseg, fs", [(12_500, 2048, 750.0), (3000, 2048, 750.0), (2047, 2047, 750.0),
+                                            (2049, 2048, 750.0), (501, 64, 100.0)])
+def test_the_usable_bands_spectrum_is_scipys_welch(n: int, nperseg: int, fs: float):
+    """The band's Welch spectrum (one strided rfft, a fifth of scipy's time) against
+    `scipy.signal.welch` itself: odd and even frame lengths, one frame, a partial last frame."""
+    from scipy.signal import welch
+
+    from busride.pipeline.science.reconstruction import _welch
+
+    x = np.random.default_rng(n).standard_normal(n) * 0.3 + 0.1
+    f_ref, p_ref = welch(x, fs, nperseg=nperseg)
+    f, p = _welch(x, fs, nperseg)
+    assert np.array_equal(f, f_ref)
+    assert p == pytest.approx(p_ref, rel=1e-12, abs=1e-15 * p_ref.max())
