@@ -370,6 +370,9 @@ def role_sut(args) -> None:
 
         buf = io.StringIO()
         pstats.Stats(prof, stream=buf).sort_stats("tottime").print_stats(18)
+        pstats.Stats(prof, stream=buf).sort_stats("cumulative").print_stats(30)   # where each stage's time goes
+        if args.profile_out:
+            prof.dump_stats(args.profile_out)
         out["profile"] = buf.getvalue()
     print(json.dumps(out), flush=True)
     s.close()
@@ -399,12 +402,14 @@ def _reader(p: subprocess.Popen) -> queue.Queue:
 
 
 SUT_OPTS: list[str] = []  # options the orchestrator passes through to the system under test
+PROFILE_OUT: str | None = None  # --profile-out, for the profiled step
 
 
 def run_step(ep: str, router_pid: int, n: int, seconds: float, warm: float, block_s: float, handoff: str,
              profile: bool = False, trace: bool = False) -> dict:
     with tempfile.TemporaryDirectory(prefix="bench-fleet-") as td:
         sut = _spawn("sut", "--connect", ep, "--dir", td, "--handoff", handoff, *(["--profile"] if profile else []),
+                     *(["--profile-out", os.path.abspath(PROFILE_OUT)] if profile and PROFILE_OUT else []),
                      *(["--tracemalloc"] if trace else []), *SUT_OPTS)
         sq = _reader(sut)
         gen = _spawn("loadgen", "--connect", ep, "--buses", str(n), "--seconds", str(warm + seconds), "--block-s", str(block_s))
@@ -799,6 +804,8 @@ def main() -> None:
                     help="(--wiring inproc) the plateau step's allocations that grew over its last 60–120 s, by traceback")
     ap.add_argument("--profile", action="store_true", help="cProfile the ingest worker thread (ingest + pipeline) at the "
                     "largest step tried and print its top functions (implies --wiring inproc)")
+    ap.add_argument("--profile-out", metavar="FILE", help="(--profile) also write the profile's raw pstats to FILE "
+                    "(python -m pstats FILE, snakeviz)")
     ap.add_argument("--quick", action="store_true", help="short ramp (200, 600 buses; 8 s windows; no refinement; memory "
                     "plateau extrapolated): a couple of minutes")
     ap.add_argument("--fleets", type=int, nargs="+", help="fleet sizes to ramp through with one worker (default 100 300 1000 "
@@ -838,6 +845,8 @@ def main() -> None:
         return role_sut(args)
     if args.profile:
         args.wiring = "inproc"
+    global PROFILE_OUT
+    PROFILE_OUT = args.profile_out
     if args.wiring == "inproc":
         args.no_two = True
     if args.state_save_s is not None:

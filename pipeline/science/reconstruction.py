@@ -139,11 +139,16 @@ def _seat_mix(n: np.ndarray, seat_ahead_m: float, wheelbase_m: float) -> np.ndar
 
 
 def _log_taper(f: np.ndarray, lo: float, hi: float, octaves: float) -> np.ndarray:
-    """1 on [lo, hi], raised cosine in log2 f over ``octaves`` outside each edge, 0 beyond."""
-    with np.errstate(divide="ignore"):
-        lf = np.log2(np.maximum(f, 1e-12))
+    """1 on [lo, hi], raised cosine in log2 f over ``octaves`` outside each edge, 0 beyond.
+    (The logarithm and cosine only where the taper is not 0: most of a record's bins lie far above
+    the band, and the full-array version was ≈ 0.2 ms of a reconstruction.)"""
+    f = np.asarray(f, float)
+    out = np.zeros(f.shape)
+    near = (f > lo * 2.0 ** -octaves) & (f < hi * 2.0**octaves)
+    lf = np.log2(f[near])
     d = np.maximum(np.log2(lo) - lf, lf - np.log2(hi)) / octaves
-    return np.where(d <= 0, 1.0, np.where(d >= 1, 0.0, 0.5 * (1 + np.cos(np.pi * np.clip(d, 0, 1)))))
+    out[near] = np.where(d <= 0, 1.0, np.where(d >= 1, 0.0, 0.5 * (1 + np.cos(np.pi * np.clip(d, 0, 1)))))
+    return out
 
 
 @lru_cache(maxsize=8)

@@ -293,3 +293,11 @@ def test_the_usable_bands_spectrum_is_scipys_welch(n: int, nperseg: int, fs: flo
     f, p = _welch(x, fs, nperseg)
     assert np.array_equal(f, f_ref)
     assert p == pytest.approx(p_ref, rel=1e-12, abs=1e-15 * p_ref.max())
+
+
+def test_the_band_taper_is_one_inside_half_midway_down_each_edge_and_zero_beyond():
+    from busride.pipeline.science.reconstruction import _log_taper
+
+    lo, hi, octaves = 0.5, 8.0, 1.0
+    f = np.array([0.0, 0.2, 0.25, 0.5 * 2**-0.5, 0.5, 2.0, 8.0, 8.0 * 2**0.5, 16.0, 300.0])
+    assert _log_taper(f, lo, hi, octaves) == pytest.approx([0, 0, 0, 0.5, 1, 1, 1, 0.5, 0, 0], abs=1e-12)
