@@ -260,6 +260,8 @@ def reconstruct_iri(acc_m_s2: ArrayLike, fs_hz: float, speed_mps: float | ArrayL
     rs, pos = rectified_slope(elev, dx_m)
     pos = pos + grid[0]
     sel = (pos >= start_m) & (pos < end_m)
+    if not sel.any():   # e.g. a segment of a few cm: no NaN IRI with a numpy warning, one clear error
+        raise ReconstructionError(f"segment {start_m:g}–{end_m:g} m holds no step of the {dx_m:g} m golden-car grid")
     iri_band = 1000.0 * float(rs[sel].mean())
 
     # 5: band correction. In-band golden-car power from the reconstruction's own slope spectrum;

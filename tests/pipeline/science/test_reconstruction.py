@@ -157,6 +157,8 @@ def test_bad_input_is_one_clear_error():
         reconstruct_iri(acc, FS, np.ones(10), 20.0, 30.0)
     with pytest.raises(ReconstructionError, match="below the sensor noise"):
         reconstruct_iri(np.random.default_rng(0).normal(0, 1e-4, 4000), FS, 10.0, 20.0, 100.0, noise_m_s2=0.05)
+    with pytest.raises(ReconstructionError, match="holds no step"):   # shorter than the 0.05 m grid: no NaN
+        reconstruct_iri(np.random.default_rng(0).normal(0, 0.1, 4000), FS, 10.0, 20.001, 20.002)
 
 
 def test_ratio_estimate_at_a_bin_centre_is_bri_over_the_bins_b1():
