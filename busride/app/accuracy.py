@@ -21,7 +21,7 @@ import csv
 import math
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
-from typing import Any
+from typing import Any, Collection
 
 import numpy as np
 from scipy import stats
@@ -172,7 +172,7 @@ def _stats(rows: list[dict[str, Any]], name: str) -> dict[str, Any]:
 
 
 def estimator_comparison(store: Any, truth_dir: str | Path, table: CalibrationTable | None, *,
-                         min_passes: int | None = None) -> dict[str, Any]:
+                         min_passes: int | None = None, exclude: Collection[str] = ()) -> dict[str, Any]:
     """Every estimator on the same segments and the same passes (accuracy.json).
 
     The passes: the store's usable passes that every row can read — a finite reconstruction IRI
@@ -187,7 +187,8 @@ def estimator_comparison(store: Any, truth_dir: str | Path, table: CalibrationTa
     sensor. ``ratio_model`` is the stored
     ratio IRI (the table the pipeline used), or ``table`` re-applied when given; the oracle maps
     the simulator's true BRI at its true speed through ``table``, or without one through the b1
-    each stored pass implies (BRI / ratio IRI, at the pipeline's speed)."""
+    each stored pass implies (BRI / ratio IRI, at the pipeline's speed). ``exclude``: segments not
+    compared (a profiler survey the fleet gains are anchored to: the reference, not a result)."""
     from busride.pipeline.passes.aggregate import segment_interval
     from busride.pipeline.science.estimators import PassSignal, RatioEstimator
 
@@ -232,7 +233,7 @@ def estimator_comparison(store: Any, truth_dir: str | Path, table: CalibrationTa
     rows = []
     for sid in sorted(per_seg):
         n = len(per_seg[sid]["reconstruction"])
-        if n < min_passes or sid not in truth_iri:
+        if n < min_passes or sid not in truth_iri or sid in exclude:
             continue
         row: dict[str, Any] = {"segment_id": sid, "passes": n, "length_m": lengths.get(sid, float("nan")),
                                "iri_true_m_per_km": truth_iri[sid]}
@@ -263,6 +264,7 @@ def estimator_comparison(store: Any, truth_dir: str | Path, table: CalibrationTa
         "passes_left_out": excluded,
         "oracle_table": "the given table" if table is not None else "the b1 each stored pass implies",
         "segments": rows,
+        "segments_surveyed_excluded": len(set(exclude) & set(per_seg)),
     }
 
 
@@ -278,7 +280,9 @@ def format_comparison(cmp: dict[str, Any], map_report: AccuracyReport | None = N
     lines = [f"IRI estimators vs the simulator's ground truth, like for like: {cmp['segments_compared']} segments "
              f"(≥ {cmp['min_passes']} usable passes, true IRI known), the same {cmp['passes_compared']} passes in every row",
              f"(usable passes with a reconstruction and a matching simulator pass; left out of {cmp['usable_passes']} "
-             f"usable: {left}). Errors relative to the true IRI; cover90 = share of segments whose 90 % interval holds it.",
+             f"usable: {left}). Errors relative to the true IRI; cover90 = share of segments whose 90 % interval holds it."
+             + (f" {cmp['segments_surveyed_excluded']} surveyed segments (the fleet gains' reference) are not compared."
+                if cmp.get("segments_surveyed_excluded") else ""),
              "",
              f"{'estimator':<17} {'segments':>8} {'median|err|':>11} {'p90|err|':>9} {'bias':>7} {'spearman':>8} "
              f"{'LTA agree':>9} {'cover90':>7}  what"]
@@ -315,17 +319,19 @@ def comparison_json(cmp: dict[str, Any], map_report: AccuracyReport | None = Non
 
 
 def map_report(store: Any, truth_dir: str | Path, *, label: str = "the map (as stored)",
-               min_passes: int | None = None) -> AccuracyReport:
-    """The map's own figures: its segments' stored IRI (all their usable passes) against the truth."""
+               min_passes: int | None = None, exclude: Collection[str] = ()) -> AccuracyReport:
+    """The map's own figures: its segments' stored IRI (all their usable passes) against the truth
+    (``exclude``: segments left out, as in `estimator_comparison`)."""
     if min_passes is None:
         min_passes = store_min_passes(store)
-    mapped = {a.segment_id: a.properties for a in store.aggregates()}
+    mapped = {a.segment_id: a.properties for a in store.aggregates() if a.segment_id not in exclude}
     return compare(mapped, read_truth_segments(truth_dir), calibration=label, min_passes=min_passes)
 
 
 def accuracy_outputs(store: Any, truth_dir: str | Path, table: CalibrationTable | None, *,
-                     min_passes: int | None = None) -> tuple[str, dict[str, Any], dict[str, Any]]:
+                     min_passes: int | None = None,
+                     exclude: Collection[str] = ()) -> tuple[str, dict[str, Any], dict[str, Any]]:
     """(accuracy.txt, accuracy.json, the comparison): what `busride demo` writes and `busride accuracy` prints."""
-    cmp = estimator_comparison(store, truth_dir, table, min_passes=min_passes)
-    rep = map_report(store, truth_dir, min_passes=min_passes)
+    cmp = estimator_comparison(store, truth_dir, table, min_passes=min_passes, exclude=exclude)
+    rep = map_report(store, truth_dir, min_passes=min_passes, exclude=exclude)
     return format_comparison(cmp, rep), comparison_json(cmp, rep), cmp

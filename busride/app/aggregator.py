@@ -11,6 +11,8 @@ seconds (wall clock, checked between batches on the same thread, so it never rac
 aggregator runs `calibrate_fleet` on its store — per-bus gains, drift alarms (logged at WARNING), the
 per-bus table — and recomputes every segment with the new gains. Later batches' segments use the
 table in force. 0 turns it off (`busride calibrate fleet --store DB` runs the same on demand).
+``[aggregator] fleet_survey`` (a profiler survey, read at start) anchors each group of buses that
+drives surveyed segments to the survey instead of its median bus (`busride calibrate fleet --survey`).
 """
 
 from __future__ import annotations
@@ -32,7 +34,8 @@ log = logging.getLogger(__name__)
 class Aggregator:
     def __init__(self, session: Any, store: Any, min_passes: int = 3, known_workers: tuple[str, ...] = (),
                  segment_ids: set[str] | None = None, *, calibration: Mapping[str, Any] | None = None,
-                 fleet_gains_s: float = 0.0, fleet_bootstrap: int = 200) -> None:
+                 fleet_gains_s: float = 0.0, fleet_bootstrap: int = 200,
+                 fleet_survey: Mapping[str, float] | None = None, fleet_survey_se: float = 0.02) -> None:
         from busride.pipeline.passes.aggregate import Summarizer
         from busride.pipeline.passes.fleet import GainsWatch, gains_from_store
 
@@ -44,6 +47,7 @@ class Aggregator:
                                      calibration=calibration, gains=gains_from_store(store))
         self._gains_watch = GainsWatch(store, self.summarizer)  # `busride calibrate fleet` run beside us
         self.fleet_gains_s, self.fleet_bootstrap = float(fleet_gains_s), int(fleet_bootstrap)
+        self.fleet_survey, self.fleet_survey_se = dict(fleet_survey or {}), float(fleet_survey_se)
         self._next_fleet = time.monotonic() + self.fleet_gains_s
         self.fleet: dict[str, Any] = {"runs": 0, "drift_alarms": sorted(b.bus_id for b in store.buses() if b.drift_alarm)}
         # defence in depth behind the router's ACL (busride/app/pass_checks.py): who may send, what may be stored
@@ -103,10 +107,12 @@ class Aggregator:
         from busride.pipeline.passes.fleet import calibrate_fleet
 
         t0 = time.monotonic()
-        report = calibrate_fleet(self.store, self.summarizer, bootstrap=self.fleet_bootstrap)
+        report = calibrate_fleet(self.store, self.summarizer, bootstrap=self.fleet_bootstrap,
+                                 reference=self.fleet_survey or None, reference_rel_se=self.fleet_survey_se)
         self._gains_watch.refresh(force=True)   # our own table: the watch's stamp follows it
         self.fleet = {"runs": self.fleet["runs"] + 1, "drift_alarms": list(report.alarms), "buses": len(report.buses),
-                      "segments_recomputed": report.segments_recomputed, "seconds": round(time.monotonic() - t0, 3)}
+                      "segments_recomputed": report.segments_recomputed, "seconds": round(time.monotonic() - t0, 3),
+                      "anchored_to_survey": sum(how == "reference" for how in report.anchored_by.values())}
         log.info("fleet cross-calibration: %d buses, drift alarms: %s, %d segments recomputed in %.1f s",
                  len(report.buses), ", ".join(report.alarms) or "none", report.segments_recomputed, self.fleet["seconds"])
         return report

@@ -83,6 +83,10 @@ class AggregatorSection:
     # seconds of wall clock; 0 = off (`busride calibrate fleet --store DB` on demand).
     fleet_gains_s: float = 600.0
     fleet_bootstrap: int = 200               # segment-bootstrap resamples of each bus's gain interval
+    # A profiler survey (CSV segment_id,iri_m_per_km) that anchors each group of buses driving its
+    # segments, instead of the group's median bus (docs/calibration.md); "" = none.
+    fleet_survey: str = ""
+    fleet_survey_se: float = 0.02            # the survey's relative SE per segment
 
 
 @dataclass
@@ -233,6 +237,14 @@ def load_config(path: str | Path, store: str | None = None) -> RunConfig:
             raise UserError(f"{path} [aggregator]: http {str(exc).split(': ', 1)[1]}") from None
     if not (cfg.aggregator.fleet_gains_s >= 0) or cfg.aggregator.fleet_bootstrap < 0:
         raise UserError(f"{path} [aggregator]: 'fleet_gains_s' and 'fleet_bootstrap' must be ≥ 0")
+    if not (0 <= cfg.aggregator.fleet_survey_se < 1):
+        raise UserError(f"{path} [aggregator]: 'fleet_survey_se' is a relative SE, 0 ≤ F < 1, got {cfg.aggregator.fleet_survey_se}")
+    if cfg.aggregator.fleet_survey:
+        from busride.core.csvinput import read_survey
+        try:   # a bad survey stops the start, naming its file and line
+            read_survey(str(cfg.path(cfg.aggregator.fleet_survey)))
+        except UserError as exc:
+            raise UserError(f"{path} [aggregator]: fleet_survey: {exc}") from None
     if cfg.aggregator.min_passes < 1:
         raise UserError(f"{path} [aggregator]: 'min_passes' must be at least 1, got {cfg.aggregator.min_passes}")
     for i, ke in enumerate(cfg.fleet.shard):

@@ -33,7 +33,7 @@ FLEET = "sg"
 # The demo's outputs; a re-run replaces exactly these (nothing else in --out is touched).
 OUTPUTS = ("archive", "state", "spool", "truth", "map", "segments.sqlite", "segments.sqlite-wal", "segments.sqlite-shm",
            "calibration.json", "priorities.csv", "priorities.geojson", "passes.csv", "accuracy.json", "accuracy.txt",
-           "network.net", "summary.json")
+           "network.net", "summary.json", "survey.csv")
 
 
 @dataclass
@@ -54,6 +54,7 @@ class DemoOptions:
     drifts: tuple | None = None            # busride.edge.sim.sensor.Drift steps; None: the scenario's
     faults: tuple | None = None            # busride.edge.sim.faults.Fault: injected sensor faults
     fleet_gains: bool = True               # cross-calibrate the buses at the end (docs/calibration.md)
+    survey_segments: int = 0               # a simulated profiler survey of N segments per group of buses anchors the gains
     estimator: str = "reconstruction"      # the map's IRI per pass (docs/estimators.md); both are stored
 
 
@@ -266,9 +267,21 @@ def run_demo(opts: DemoOptions, say: Callable[[str], None] = print, stop: Any = 
     stage.flush()
     sim.write_truth(out / "truth")
     fleet = None
+    survey: dict[str, float] = {}
     if opts.fleet_gains:  # as the run aggregator's cadence does: per-bus gains, drift alarms, map recomputed
         from busride.pipeline.passes.fleet import calibrate_fleet
-        fleet = calibrate_fleet(store, stage.summarizer)
+        if opts.survey_segments > 0:   # the outside reference of each group of buses (profiler_survey)
+            from busride.app.fleet_accuracy import bus_groups
+            from busride.app.profiler_survey import simulate_survey, write_survey
+            from busride.core.csvinput import read_survey
+            write_survey(out / "survey.csv", simulate_survey(store, out / "truth", bus_groups(store), opts.survey_segments,
+                                                             seed=opts.seed))
+            survey = read_survey(str(out / "survey.csv"))   # what the file says: a replay with --survey gets the same
+        fleet = calibrate_fleet(store, stage.summarizer, reference=survey or None)
+        if opts.survey_segments > 0:
+            by = sorted(b for b, how in fleet.anchored_by.items() if how == "reference")
+            say(f"  profiler survey: {len(survey)} segments (survey.csv), the gains of {len(by)} buses anchored to it; "
+                "those segments are left out of the accuracy rows")
     from busride.app.fleet_accuracy import fleet_report, format_fleet_report
     fleet_truth = fleet_report(store, out / "truth") if fleet is not None else None   # with the simulator's gain truth
 
@@ -281,7 +294,7 @@ def run_demo(opts: DemoOptions, say: Callable[[str], None] = print, stop: Any = 
     (out / "passes.csv").write_text(export_csv(passes_rows(store), columns("passes")), encoding="utf-8")
 
     # the same rows `busride accuracy --store … --truth … --calibration …` prints
-    report_text, report_json, cmp = accuracy.accuracy_outputs(store, out / "truth", calibration)
+    report_text, report_json, cmp = accuracy.accuracy_outputs(store, out / "truth", calibration, exclude=survey)
     if stopped_by:
         report_text = (f"PARTIAL: the demo was stopped by {stopped_by} after {done_bus_s:.0f} of {total:.0f} simulated "
                        "bus-s; these figures cover only the passes completed by then.\n\n" + report_text)

@@ -15,7 +15,8 @@ from typing import Any, Iterable, Mapping
 
 def reprocess(files: Iterable[Path], filters: Any, network: Any, calibration_tables: Mapping[str, Any], store_path: Path | str,
               progress: bool = True, stop: Any = None, fleet_gains: bool = True,
-              estimator_settings: Mapping[str, Any] | None = None) -> dict[str, Any]:
+              estimator_settings: Mapping[str, Any] | None = None,
+              survey: Mapping[str, float] | None = None) -> dict[str, Any]:
     """``stop`` (a `StopSignals`): once set, stop reading; what was read is processed and stored
     (the store is consistent), and the counts say ``stopped_by``. ``fleet_gains``: cross-calibrate the
     buses at the end and recompute the map with their gains, as `busride demo` and the `busride run`
@@ -44,7 +45,7 @@ def reprocess(files: Iterable[Path], filters: Any, network: Any, calibration_tab
         alarms: list[str] = []
         if fleet_gains:
             from busride.pipeline.passes.fleet import calibrate_fleet
-            alarms = calibrate_fleet(store, stage.summarizer).alarms
+            alarms = calibrate_fleet(store, stage.summarizer, reference=survey).alarms
         return {"messages": n, "passes": store.pass_count(), "stopped_by": stopped_by, "drift_alarms": alarms}
     finally:
         store.close()
@@ -85,13 +86,20 @@ def run_replay_pipeline(args: Any, files: list[Path], filters: Any) -> int:
                                           "wheelbase_m": "--wheelbase-m", "estimator": "--estimator"})
     if problem:
         raise UserError(problem)
+    survey = None
+    if getattr(args, "survey", None):
+        if getattr(args, "no_fleet_gains", False):
+            raise UserError("--survey anchors the fleet cross-calibration: not with --no-fleet-gains")
+        from busride.core.csvinput import read_survey
+        survey = read_survey(args.survey)
     settings = {"estimator": args.estimator, "noise_m_s2": args.sensor_noise_m_s2, "seat_ahead_m": args.seat_ahead_m,
                 "wheelbase_m": args.wheelbase_m}
     from busride.core.signals import StopSignals
 
     with StopSignals() as stop:  # SIGINT/SIGTERM: stop reading; the store and map are written for what was read
         counts = reprocess(files, filters, network, {"default": table}, store_path, progress=sys.stderr.isatty(), stop=stop,
-                           fleet_gains=not getattr(args, "no_fleet_gains", False), estimator_settings=settings)
+                           fleet_gains=not getattr(args, "no_fleet_gains", False), estimator_settings=settings,
+                           survey=survey)
         stop.ignore_further()
     if args.map_out:
         from busride.pipeline.passes.mapping import write_map

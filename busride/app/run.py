@@ -147,6 +147,8 @@ class Runner:
         self.aggregator_times = StageTimes()  # its store writes and the map latency (status "aggregator")
         store = TimedStore(open_store(mkparent(cfg.path(cfg.aggregator.store))), self.aggregator_times)  # SQLite only (config check)
         self._stores.append(store)
+        from busride.core.csvinput import read_survey
+
         segments = segments_from_network(agg_net)
         store.upsert_segments(segments)
         if not cfg.aggregator.workers:
@@ -155,7 +157,10 @@ class Runner:
                                      {s.segment_id for s in segments},
                                      calibration=load_calibration(cfg) if cfg.pipeline.calibration else None,
                                      fleet_gains_s=cfg.aggregator.fleet_gains_s,
-                                     fleet_bootstrap=cfg.aggregator.fleet_bootstrap)
+                                     fleet_bootstrap=cfg.aggregator.fleet_bootstrap,
+                                     fleet_survey=read_survey(str(cfg.path(cfg.aggregator.fleet_survey)))
+                                     if cfg.aggregator.fleet_survey else None,
+                                     fleet_survey_se=cfg.aggregator.fleet_survey_se)
         self._closers.append(self.aggregator.close)
         self.map_store = store
 

@@ -33,6 +33,9 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     p.add_argument("--min-passes", type=int, default=None, metavar="N",
                    help="fewest usable passes for a segment to count as measured and be compared (default: the store's "
                         "own min_passes, the map's definition of measured)")
+    p.add_argument("--survey", metavar="SURVEY.csv",
+                   help="a profiler survey the fleet gains were anchored to (busride calibrate fleet --survey; the demo's "
+                        "survey.csv): its segments are the reference, not compared")
     p.add_argument("--format", choices=("text", "json"), default="text",
                    help="output format: text = the demo's accuracy.txt, json = its accuracy.json")
     p.set_defaults(func=_cmd_accuracy)
@@ -54,9 +57,13 @@ def _cmd_accuracy(args: argparse.Namespace) -> int:
     table = None
     if args.calibration:
         table = load_calibration(args.calibration)  # a CalibrationError (UserError) names the file and what is wrong
+    exclude: set[str] = set()
+    if args.survey:
+        from busride.core.csvinput import read_survey
+        exclude = set(read_survey(args.survey))
     with open_store(args.store) as store:
         try:
-            text, obj, _ = accuracy.accuracy_outputs(store, truth, table, min_passes=args.min_passes)
+            text, obj, _ = accuracy.accuracy_outputs(store, truth, table, min_passes=args.min_passes, exclude=exclude)
         except (KeyError, ValueError) as exc:          # a truth CSV without the expected columns / numbers
             raise UserError(f"{truth}: not a ground-truth folder ({type(exc).__name__}: {exc})") from None
     if args.format == "json":

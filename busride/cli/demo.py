@@ -44,6 +44,10 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     add_scenario_options(p)
     p.add_argument("--no-fleet-gains", action="store_true",
                    help="skip the fleet cross-calibration at the end (per-bus gains and drift alarms; docs/calibration.md)")
+    p.add_argument("--survey-segments", type=int, default=0, metavar="N",
+                   help="a simulated profiler survey of N segments (≥ 80 m) per group of buses linked by shared segments "
+                        "anchors the fleet gains (survey.csv; busride calibrate fleet --survey); those segments are left "
+                        "out of the accuracy rows (default: 0, each group anchored to its median bus; docs/calibration.md)")
     add_zenoh_security_args(p)
     p.add_argument("--store", metavar="DB", default=None,
                    help="segment store: a postgresql:// URL of an empty database (default: OUT/segments.sqlite; "
@@ -72,6 +76,8 @@ def _cmd_demo(args: argparse.Namespace) -> int:
         raise UserError(f"--duration must be > 0 s, got {args.duration}")
     if args.calibration_profiles < 1:
         raise UserError(f"--calibration-profiles must be ≥ 1, got {args.calibration_profiles}")
+    if args.survey_segments < 0 or (args.survey_segments and args.no_fleet_gains):
+        raise UserError("--survey-segments must be ≥ 0, and anchors the fleet gains (not with --no-fleet-gains)")
     if args.identity:
         raise UserError("demo: --certs DIR uses the identities router, ingest and sim of DIR; no --identity")
     scenario = scenario_args(args, args.buses, args.duration)
@@ -83,7 +89,7 @@ def _cmd_demo(args: argparse.Namespace) -> int:
                        progress=not args.no_progress and sys.stderr.isatty(), zenoh_config=args.zenoh_config, certs=args.certs,
                        store=args.store, scenario=scenario["scenario"],
                        sensor_gain_spread=scenario["sensor_gain_spread"], drifts=scenario["drifts"], faults=scenario["faults"],
-                       fleet_gains=not args.no_fleet_gains,
+                       fleet_gains=not args.no_fleet_gains, survey_segments=args.survey_segments,
                        estimator=args.estimator)
     from busride.core.signals import StopSignals
 

@@ -170,6 +170,9 @@ def _register_replay(subparsers) -> None:
     pipe.add_argument("--no-fleet-gains", action="store_true",
                       help="with --pipeline: skip the fleet cross-calibration at the end (per-bus gains, drift alarms; "
                            "docs/calibration.md)")
+    pipe.add_argument("--survey", metavar="SURVEY.csv",
+                      help="with --pipeline: anchor the fleet cross-calibration to this profiler survey, as busride calibrate "
+                           "fleet --survey (a demo run with --survey-segments: its survey.csv)")
     p.set_defaults(func=_cmd_replay)
 
 

@@ -8,8 +8,6 @@ converted here with the file or option they came from.
 from __future__ import annotations
 
 import argparse
-import csv
-import io
 import math
 import sys
 from pathlib import Path
@@ -18,9 +16,10 @@ from typing import Any
 import numpy as np
 
 from busride.cli.options import ESTIMATOR_CHOICES
+from busride.core.csvinput import checked_number, read_csv_rows, read_survey
 from busride.core.errors import UserError
-from busride.core.limits import MAX_ABS_ACCEL_M_S2, MAX_IRI_M_PER_KM, MAX_RATE_HZ, MAX_SPEED_KMH
-from busride.core.output import FORMATS, restore_cell, to_csv, to_json, to_text_table
+from busride.core.limits import MAX_ABS_ACCEL_M_S2, MAX_RATE_HZ, MAX_SPEED_KMH
+from busride.core.output import FORMATS, to_csv, to_json, to_text_table
 
 DEFAULT_SPEEDS = "10,20,30,40,50,60,70,80"
 MAX_RUN_IN_S = 60.0  # `ride --run-in`: the quarter-bus transient decays in a few seconds
@@ -333,35 +332,46 @@ def _cmd_calibrate_fleet(args: argparse.Namespace) -> int:
 
     if not args.store:
         raise UserError("calibrate fleet needs --store DB (the segment store whose passes are cross-calibrated)")
-    if args.survey or args.passes or args.report:
-        raise UserError("calibrate fleet takes --store, not --survey/--passes/--report (that is the field calibration)")
+    if args.passes or args.report:
+        raise UserError("calibrate fleet takes --store [--survey], not --passes/--report (that is the field calibration)")
     if args.bootstrap < 0 or args.min_shared < 1:
         raise UserError("--bootstrap must be ≥ 0 and --min-shared ≥ 1")
+    if not (math.isfinite(args.survey_se) and 0 <= args.survey_se < 1):
+        raise UserError(f"--survey-se is a relative SE, 0 ≤ F < 1, got {args.survey_se}")
     tables = {}
     for path in args.calibration or ():
         t = load_calibration(path)
         tables[t.bus_type or "default"] = t
     anchors = tuple(b for b in (args.anchor or "").split(",") if b)
+    survey = read_survey(args.survey) if args.survey else None
     with _open_store(args.store) as st:
         known = {p.bus_id for p in st.passes()}
         missing = [b for b in anchors if b not in known]
         if missing:
             raise UserError(f"--anchor: no passes of {', '.join(missing)} in {args.store}")
         summ = Summarizer(segment_counts(st)["min_passes"], calibration=tables or None)
+        if survey is not None:
+            driven = {p.segment_id for p in st.passes(usable_only=True)}
+            if not driven & set(survey):
+                raise UserError(f"--survey {args.survey}: none of its {len(survey)} segments has a usable pass in "
+                                f"{args.store} (segment ids as in `busride export segments`)")
         report = calibrate_fleet(st, summ, anchor_buses=anchors, min_shared=args.min_shared, bootstrap=args.bootstrap,
-                                 seed=args.seed)
+                                 seed=args.seed, reference=survey, reference_rel_se=args.survey_se)
         rows = buses_rows(st)
     from busride.cli.passes import buses_text
     if args.format == "json":
         body = json.loads(buses_text(rows, "json"))
         print(to_json({**body, "drift_alarms": report.alarms, "sigma_log_iri": report.sigma,
-                       "segments_recomputed": report.segments_recomputed}))
+                       "segments_recomputed": report.segments_recomputed, "anchored_by": report.anchored_by}))
     elif args.format == "csv":
         sys.stdout.write(buses_text(rows, "csv"))
     else:
         sys.stdout.write(to_text_table(rows, floatfmt="{:.4f}"))
         print(f"{len(rows)} buses; drift alarms: {', '.join(report.alarms) or 'none'}; per-pass σ(log IRI) "
               f"{report.sigma:.3f}; {report.segments_recomputed} segments recomputed with the gains")
+        by_survey = sorted(b for b, how in report.anchored_by.items() if how == "reference")
+        if survey is not None:
+            print(f"anchored to the survey's segments: {', '.join(by_survey) or 'no bus (no group drives a surveyed segment)'}")
     return 0
 
 
@@ -431,52 +441,7 @@ def _bin_width(speeds: list[float]) -> float:
     return float(min(np.diff(speeds))) if len(speeds) > 1 else 10.0
 
 
-def _read_csv(path: str, required: list[str]) -> tuple[list[dict[str, str]], list[int]]:
-    from busride.core.textfile import read_utf8
-    try:
-        text = read_utf8(path)  # not UTF-8: "<path> is not UTF-8 text (byte 0x.. at offset N)"
-    except FileNotFoundError:
-        raise UserError(f"{path}: no such file") from None
-    except IsADirectoryError:
-        raise UserError(f"{path}: is a directory, not a CSV file") from None
-    except OSError as exc:
-        raise UserError(f"{path}: cannot read ({exc.strerror})") from None
-    reader = csv.DictReader(io.StringIO(text, newline=""))
-    try:
-        header = reader.fieldnames or []
-        missing = [c for c in required if c not in header]
-        if missing:
-            raise UserError(f"{path}: missing column {missing[0]!r} (has: {', '.join(header) or 'nothing'})")
-        rows, lines = [], []
-        for row in reader:
-            rows.append({k: restore_cell(v) if isinstance(v, str) else v for k, v in row.items()})  # our CSVs' text escape
-            lines.append(reader.line_num)
-    except csv.Error as exc:  # e.g. a NUL byte: text, but not a CSV
-        raise UserError(f"{path} line {reader.line_num}: not a readable CSV ({exc})") from None
-    return rows, lines
-
-
-def _number(path: str, line: int, column: str, text: str | None, positive: bool = False, limit: tuple[float, str, str] | None = None) -> float:
-    """A finite, non-negative number (``positive``: > 0), at most ``limit`` = (value, unit, why) — a physical
-    limit of `busride.core.limits`."""
-    try:
-        v = float(text) if text is not None and text.strip() else float("nan")
-    except ValueError:
-        raise UserError(f"{path} line {line}: {column} {text!r} is not a number") from None
-    if not math.isfinite(v):
-        raise UserError(f"{path} line {line}: {column} is {text!r} (not a finite number)")
-    if positive and v <= 0:
-        raise UserError(f"{path} line {line}: {column} must be > 0, got {v:g}")
-    if v < 0:
-        raise UserError(f"{path} line {line}: {column} must not be negative, got {v:g}")
-    if limit is not None and v > limit[0]:
-        top, unit, why = limit
-        raise UserError(f"{path} line {line}: {column} {(text or '').strip()} {unit} is beyond the physical limit of {top:g} {unit} ({why})")
-    return v
-
-
 # The physical limits of the field-calibration inputs (busride.core.limits; docs/science.md).
-_IRI_LIMIT = (MAX_IRI_M_PER_KM, "m/km", "rougher than any road a bus drives; IRI in in/mi?")
 _SPEED_LIMIT = (MAX_SPEED_KMH, "km/h", "no city bus; ingest refuses faster fixes")
 _BRI_LIMIT = (MAX_ABS_ACCEL_M_S2, "m/s²", "an RMS cannot exceed the largest acceleration ingest accepts")
 
@@ -490,13 +455,8 @@ def _field_calibration(args: argparse.Namespace) -> tuple[list, list]:
         raise UserError(f"--bootstrap must be ≥ 0, got {args.bootstrap}")
     if args.report and _report_kind(args.report) is None:  # before any work or any file written
         raise UserError(f"--report {args.report}: give a .html file (plots inline) or a .md file (plots as .svg beside it)")
-    survey, slines = _read_csv(args.survey, ["segment_id", "iri_m_per_km"])
-    iri_of: dict[str, float] = {}
-    for row, line in zip(survey, slines):
-        # > 0: the fit is on log(BRI/IRI), and no surveyed road has IRI 0
-        iri_of[(row["segment_id"] or "").strip()] = _number(args.survey, line, "iri_m_per_km", row["iri_m_per_km"],
-                                                            positive=True, limit=_IRI_LIMIT)
-    passes, plines = _read_csv(args.passes, ["segment_id", "bus_type", "speed_kmh", "bri_m_s2", "flags"])
+    iri_of = read_survey(args.survey)
+    passes, plines = read_csv_rows(args.passes, ["segment_id", "bus_type", "speed_kmh", "bri_m_s2", "flags"])
     by_type: dict[str, list[tuple[float, float, float, str]]] = {}
     for row, line in zip(passes, plines):
         if (row.get("flags") or "").strip():
@@ -507,8 +467,8 @@ def _field_calibration(args: argparse.Namespace) -> tuple[list, list]:
         seg = (row["segment_id"] or "").strip()
         if seg not in iri_of:
             continue                                     # segment not surveyed
-        v = _number(args.passes, line, "speed_kmh", row["speed_kmh"], positive=True, limit=_SPEED_LIMIT)
-        bri = _number(args.passes, line, "bri_m_s2", row["bri_m_s2"], positive=True, limit=_BRI_LIMIT)
+        v = checked_number(args.passes, line, "speed_kmh", row["speed_kmh"], positive=True, limit=_SPEED_LIMIT)
+        bri = checked_number(args.passes, line, "bri_m_s2", row["bri_m_s2"], positive=True, limit=_BRI_LIMIT)
         by_type.setdefault(bus_type, []).append((bri, iri_of[seg], v, seg))
     if not by_type:
         what = f" of bus type {args.bus_type!r}" if args.bus_type is not None else ""
@@ -631,7 +591,11 @@ def register(subparsers: argparse._SubParsersAction) -> None:
                         "(default: 0, over it; docs/calibration.md)")
     p.add_argument("--wheelbase-m", type=float, default=0.0, metavar="M",
                    help="model calibration: the bus type's wheelbase, as [pipeline] wheelbase_m (needed with --seat-ahead-m)")
-    p.add_argument("--survey", metavar="SURVEY.csv", help="field calibration: surveyed IRI, columns segment_id,iri_m_per_km")
+    p.add_argument("--survey", metavar="SURVEY.csv", help="field calibration: surveyed IRI, columns segment_id,iri_m_per_km; "
+                                                         "calibrate fleet: anchor each group of buses to the surveyed "
+                                                         "segments it drives (instead of its median bus)")
+    p.add_argument("--survey-se", type=float, default=0.02, metavar="F",
+                   help="calibrate fleet: the survey's relative SE per segment (default: 0.02, a class-1 profiler)")
     p.add_argument("--passes", metavar="PASSES.csv",
                    help="field calibration: the pipeline's passes CSV (segment_id,bus_type,speed_kmh,bri_m_s2,flags); "
                         "only passes with empty flags are used")

@@ -19,7 +19,7 @@ from __future__ import annotations
 import logging
 import math
 from dataclasses import dataclass, field
-from typing import Any, Sequence
+from typing import Any, Mapping, Sequence
 
 import numpy as np
 
@@ -34,6 +34,8 @@ log = logging.getLogger(__name__)
 #: A bus needs this many segments shared with other buses before its gain is applied (else gain 1,
 #: health flag ``few_shared_segments``).
 DEFAULT_MIN_SHARED = 10
+#: A profiler survey's relative SE per segment (class-1 profilers repeat IRI within ≈ 2 %).
+DEFAULT_SURVEY_SE = 0.02
 _SINCE = "\x00since"   # pseudo-bus suffix for the passes after a detected change (never a real bus id)
 _MAD = 1.4826
 
@@ -59,6 +61,7 @@ class FleetReport:
     sigma: float
     segments_recomputed: int
     alarms: list[str] = field(default_factory=list)
+    anchored_by: dict[str, str] = field(default_factory=dict)   # bus → "buses" | "reference" | "median"
 
 
 def gains_from_store(store: Any) -> dict[str, BusGain]:
@@ -130,8 +133,12 @@ def _health(passes: list[Any]) -> dict[str, tuple[str, ...]]:
 def calibrate_fleet(store: Any, summarizer: Summarizer | None = None, *, anchor_buses: Sequence[str] = (),
                     min_shared: int = DEFAULT_MIN_SHARED, bootstrap: int = 200, seed: int = 0,
                     k: float | None = DEFAULT_K, h: float | None = DEFAULT_H, warmup: int = DEFAULT_WARMUP,
-                    recompute: bool = True) -> FleetReport:
-    """Fit, detect, store the per-bus table and (``recompute``) re-aggregate every segment (module doc)."""
+                    recompute: bool = True, reference: Mapping[str, float] | None = None,
+                    reference_rel_se: float = DEFAULT_SURVEY_SE) -> FleetReport:
+    """Fit, detect, store the per-bus table and (``recompute``) re-aggregate every segment (module doc).
+    ``reference``: a profiler survey (segment id → IRI) that anchors each group of buses driving
+    surveyed segments (`fleet_gains` module doc), its relative SE per segment ``reference_rel_se``."""
+    ref = dict(reference_rel_se=reference_rel_se, reference=reference)
     all_passes = store.passes()
     usable = [p for p in all_passes if not p.flags and p.iri_m_per_km > 0 and math.isfinite(p.iri_m_per_km)]
     usable.sort(key=lambda p: (p.bus_id, p.t_enter_ns, p.segment_id))
@@ -142,9 +149,10 @@ def calibrate_fleet(store: Any, summarizer: Summarizer | None = None, *, anchor_
     health = _health(all_passes)
     records: list[BusRecord] = []
     alarms: list[str] = []
+    anchored_by: dict[str, str] = {}
     sigma = float("nan")
     if usable:
-        fit = fit_fleet_gains(bus, seg, y, anchor_buses=anchor_buses, bootstrap=0, seed=seed)
+        fit = fit_fleet_gains(bus, seg, y, anchor_buses=anchor_buses, bootstrap=0, seed=seed, **ref)
         shared0 = dict(zip(fit.bus_ids, fit.shared_segments.tolist()))   # distinct segments, before any split
         order = {b: np.flatnonzero(bus == b) for b in fit.bus_ids}          # each in time order (sorted above)
         # Detect, split the alarmed buses, refit, detect again on the cleaner segment effects: a stepping
@@ -163,7 +171,7 @@ def calibrate_fleet(store: Any, summarizer: Summarizer | None = None, *, anchor_
             split = bus.copy()
             for b, (at, _d) in changes.items():
                 split[(bus == b) & (t >= at)] = b + _SINCE
-            fit = fit_fleet_gains(split, seg, y, anchor_buses=anchor_buses, bootstrap=0, seed=seed)
+            fit = fit_fleet_gains(split, seg, y, anchor_buses=anchor_buses, bootstrap=0, seed=seed, **ref)
         sigma = fit.sigma
         for b, (at, d) in sorted(changes.items()):
             alarms.append(b)
@@ -173,7 +181,7 @@ def calibrate_fleet(store: Any, summarizer: Summarizer | None = None, *, anchor_
         split = bus.copy()
         for b, at in changes_at.items():
             split[(bus == b) & (t >= at)] = b + _SINCE
-        fit = fit_fleet_gains(split, seg, y, anchor_buses=anchor_buses, bootstrap=bootstrap, seed=seed)
+        fit = fit_fleet_gains(split, seg, y, anchor_buses=anchor_buses, bootstrap=bootstrap, seed=seed, **ref)
         idx = {b: i for i, b in enumerate(fit.bus_ids)}
         pos = np.searchsorted(np.array(fit.bus_ids, dtype=object), split)
         resid = fit.pass_offset - fit.log_gain[pos]          # per pass: y − s_seg − g_bus
@@ -187,6 +195,7 @@ def calibrate_fleet(store: Any, summarizer: Summarizer | None = None, *, anchor_
                 flags.append("few_shared_segments")
             elif fit.group[now] != 0:
                 flags.append("isolated_group")
+            anchored_by[b] = fit.anchored_by[now]
             sel = bus == b
             spread = _MAD * float(np.median(np.abs(resid[sel] - np.median(resid[sel])))) if sel.any() else 0.0
             if sel.sum() >= 2 * MIN_FLAGGED and spread > NOISY_RATIO * fit.sigma:
@@ -204,7 +213,7 @@ def calibrate_fleet(store: Any, summarizer: Summarizer | None = None, *, anchor_
     n = 0
     if recompute:
         n = recompute_aggregates(store, summarizer or Summarizer(), gains={r.bus_id: bus_gain(r) for r in records})
-    return FleetReport(records, sigma, n, alarms)
+    return FleetReport(records, sigma, n, alarms, anchored_by)
 
 
 def _keep_sensor_flags(store: Any, records: list[BusRecord]) -> list[BusRecord]:

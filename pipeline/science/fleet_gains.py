@@ -23,12 +23,22 @@ around their group's median, pooled over the groups) errs by ≈ 1.2533 · s / �
 That error is shared by every bus of the group — so by every pass of a segment, whose buses are all of
 one group (a shared segment is what links them). Anchor buses (field-calibrated ones) are taken as
 exact: no anchor term for their group.
+
+**Reference segments** (a profiler survey: segment → IRI) anchor a group from outside instead: its
+level is set so that the median over its surveyed segments of (segment effect − log reference IRI)
+is 0 — the group's buses' whole reading (sensor gain *and* what their mechanics add on those roads)
+is then tied to the survey, which its median bus cannot be (an isolated route group of three light
+seats reads ≈ 5 % high together; docs/estimators.md). Order of precedence per group: anchor buses,
+then reference segments (≥ 1 driven by the group), then the median bus. The anchor SE of a
+referenced group is 1.2533 · σ / √m for m surveyed segments, σ the pooled SD of a surveyed segment's
+offset about its group's (the survey's error and the estimator's own error on that road: a group
+tied to three roads inherits their errors; at least the survey's stated SE).
 """
 
 from __future__ import annotations
 
 from dataclasses import dataclass
-from typing import Sequence
+from typing import Mapping, Sequence
 
 import numpy as np
 from scipy import sparse, stats
@@ -57,6 +67,8 @@ class FleetFit:
     pass_offset: np.ndarray      # y_i − s_seg(i), per input pass
     sigma: float                 # robust σ of one pass's residual y − s − g (log units)
     anchor_se: np.ndarray | None = None   # per bus: SE of its group's anchor (log units; module doc)
+    anchored_by: tuple[str, ...] = ()     # per bus: "buses", "reference" or "median" (module doc)
+    reference_segments: np.ndarray | None = None   # per bus: surveyed segments anchoring its group
 
     @property
     def gain(self) -> np.ndarray:
@@ -64,8 +76,10 @@ class FleetFit:
 
 
 def _solve(bi: np.ndarray, si: np.ndarray, ybar: np.ndarray, w: np.ndarray, n_bus: int, n_seg: int,
-           groups: np.ndarray, anchor: np.ndarray | None) -> tuple[np.ndarray, np.ndarray]:
-    """Weighted LS of cell means on bus + segment effects; anchored per group (module doc)."""
+           groups: np.ndarray, anchor: np.ndarray | None,
+           ref_log: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
+    """Weighted LS of cell means on bus + segment effects; anchored per group (module doc).
+    ``ref_log``: per segment the log reference IRI (NaN: not surveyed)."""
     W = sparse.csr_matrix((w, (bi, si)), shape=(n_bus, n_seg))
     WY = sparse.csr_matrix((w * ybar, (bi, si)), shape=(n_bus, n_seg))
     ws = np.asarray(W.sum(axis=0)).ravel()
@@ -86,13 +100,28 @@ def _solve(bi: np.ndarray, si: np.ndarray, ybar: np.ndarray, w: np.ndarray, n_bu
         ref = sel & anchor if anchor is not None and (sel & anchor).any() else None
         g[sel] -= g[ref].mean() if ref is not None else np.median(g[sel])
     s = (np.asarray(WY.sum(axis=0)).ravel() - W.T @ g) * inv_ws
+    if ref_log is not None:      # groups without anchor buses: tied to their surveyed segments
+        seg_group = np.full(n_seg, -1)
+        seg_group[si] = groups[bi]
+        surveyed = np.isfinite(ref_log) & (ws > 0)
+        for k in np.unique(groups):
+            sel = groups == k
+            on = surveyed & (seg_group == k)
+            if (anchor is not None and (sel & anchor).any()) or not on.any():
+                continue
+            c = float(np.median(s[on] - ref_log[on]))
+            g[sel] += c
+            s[seg_group == k] -= c
     return g, s
 
 
 def fit_fleet_gains(bus: Sequence[str], segment: Sequence[str], log_iri: np.ndarray, *,
                     anchor_buses: Sequence[str] = (), bootstrap: int = 200, seed: int = 0,
-                    confidence: float = 0.95) -> FleetFit:
-    """Gains of every bus in ``bus`` from passes (bus, segment, log IRI), vectorised (module doc)."""
+                    confidence: float = 0.95, reference: Mapping[str, float] | None = None,
+                    reference_rel_se: float = 0.02) -> FleetFit:
+    """Gains of every bus in ``bus`` from passes (bus, segment, log IRI), vectorised (module doc).
+    ``reference``: segment id → surveyed IRI (m/km, > 0), with the survey's relative SE per segment
+    ``reference_rel_se``; surveyed segments no bus drove are ignored."""
     y = np.asarray(log_iri, float)
     if not (len(bus) == len(segment) == y.size):
         raise ValueError("bus, segment and log_iri must have the same length")
@@ -118,21 +147,23 @@ def fit_fleet_gains(bus: Sequence[str], segment: Sequence[str], log_iri: np.ndar
     rank[order] = np.arange(order.size)
     groups = rank[comp]
     anchor = np.isin(bus_ids, list(anchor_buses)) if anchor_buses else None
+    ref_log = _reference_log(seg_ids, reference)
     w = cnt.copy()
     for _ in range(3):  # Huber IRLS on the cells
-        g, s = _solve(bi, si, ybar, w, nb, ns, groups, anchor)
+        g, s = _solve(bi, si, ybar, w, nb, ns, groups, anchor, ref_log)
         e = ybar - s[si] - g[bi]
         u = e * np.sqrt(cnt)
         info = multi & (cnt > 0)
         sig = _MAD * np.median(np.abs(u[info])) if info.any() else 1.0
         sig = sig if sig > 0 else 1.0
         w = cnt * np.minimum(1.0, HUBER_C * sig / np.maximum(np.abs(u), 1e-12))
-    g, s = _solve(bi, si, ybar, w, nb, ns, groups, anchor)
+    g, s = _solve(bi, si, ybar, w, nb, ns, groups, anchor, ref_log)
     resid = y - s[ps] - g[pb]
     sigma = float(_MAD * np.median(np.abs(resid - np.median(resid)))) if y.size else float("nan")
     lo = np.full(nb, np.nan)
     hi = np.full(nb, np.nan)
-    anchor_se = _anchor_se(g, groups, anchor)
+    n_ref = _reference_count(si, bi, groups, ref_log, nb)
+    anchor_se = _anchor_se(g, groups, anchor, n_ref, _reference_spread(s, ref_log, si, bi, groups, reference_rel_se))
     if bootstrap > 0 and ns > 1:
         rng = np.random.default_rng(seed)
         draws = np.empty((bootstrap, nb))
@@ -140,19 +171,68 @@ def fit_fleet_gains(bus: Sequence[str], segment: Sequence[str], log_iri: np.ndar
             m = rng.multinomial(ns, np.full(ns, 1.0 / ns)).astype(float)
             wk = w * m[si]
             keep = wk > 0
-            draws[k], _ = _solve(bi[keep], si[keep], ybar[keep], wk[keep], nb, ns, groups, anchor)
+            draws[k], _ = _solve(bi[keep], si[keep], ybar[keep], wk[keep], nb, ns, groups, anchor, ref_log)
         a = (1 - confidence) / 2
         q_lo, q_hi = np.minimum(np.quantile(draws, a, axis=0), g), np.maximum(np.quantile(draws, 1 - a, axis=0), g)
         z = float(stats.norm.ppf(1 - a))
         lo = np.exp(g - np.hypot(g - q_lo, z * anchor_se))
         hi = np.exp(g + np.hypot(q_hi - g, z * anchor_se))
-    return FleetFit(list(bus_ids), g, lo, hi, passes, shared, groups, list(seg_ids), s, y - s[ps], sigma, anchor_se)
+    by = tuple("buses" if anchor is not None and (anchor & (groups == groups[b])).any()
+               else "reference" if n_ref[b] > 0 else "median" for b in range(nb))
+    return FleetFit(list(bus_ids), g, lo, hi, passes, shared, groups, list(seg_ids), s, y - s[ps], sigma, anchor_se,
+                    by, n_ref)
 
 
-def _anchor_se(g: np.ndarray, groups: np.ndarray, anchor: np.ndarray | None) -> np.ndarray:
+def _reference_log(seg_ids: np.ndarray, reference: Mapping[str, float] | None) -> np.ndarray | None:
+    """Per segment (index order) the log surveyed IRI, NaN where not surveyed; None without a survey."""
+    if not reference:
+        return None
+    vals = np.array([float(v) for v in reference.values()], float)
+    if not np.all(np.isfinite(vals) & (vals > 0)):
+        raise ValueError("reference IRIs must be finite and > 0")
+    ref = dict(zip((str(k) for k in reference), np.log(vals)))
+    return np.array([ref.get(str(sid), np.nan) for sid in seg_ids], float)
+
+
+def _reference_count(si: np.ndarray, bi: np.ndarray, groups: np.ndarray, ref_log: np.ndarray | None,
+                     nb: int) -> np.ndarray:
+    """Per bus, how many surveyed segments its group's buses drove (the references anchoring it)."""
+    out = np.zeros(nb, int)
+    if ref_log is None:
+        return out
+    cells = np.isfinite(ref_log[si])
+    for k in np.unique(groups):
+        out[groups == k] = np.unique(si[cells & (groups[bi] == k)]).size
+    return out
+
+
+def _reference_spread(s: np.ndarray, ref_log: np.ndarray | None, si: np.ndarray, bi: np.ndarray, groups: np.ndarray,
+                      reference_rel_se: float) -> float:
+    """The SD (log units) of one surveyed segment's offset, segment effect − log surveyed IRI, about
+    its group's mean, pooled over the groups with ≥ 2 surveyed segments (n − 1 per group): the
+    survey's own error *and* the estimator's error on that road, which the group's level inherits
+    from the few segments it is tied to. At least the survey's stated SE."""
+    if ref_log is None:
+        return reference_rel_se
+    seg_group = np.full(s.size, -1)
+    seg_group[si] = groups[bi]
+    on = np.isfinite(ref_log) & (seg_group >= 0)
+    d, k = s[on] - ref_log[on], seg_group[on]
+    ss = dof = 0.0
+    for grp in np.unique(k):
+        x = d[k == grp]
+        if x.size >= 2:
+            ss += float(np.sum((x - x.mean()) ** 2))
+            dof += x.size - 1
+    return max(float(np.sqrt(ss / dof)) if dof else 0.0, reference_rel_se)
+
+
+def _anchor_se(g: np.ndarray, groups: np.ndarray, anchor: np.ndarray | None, n_ref: np.ndarray | None = None,
+               reference_spread: float = 0.0) -> np.ndarray:
     """Per bus, the SE (log units) of its group's anchor (module doc): 1.2533 · s / √n for a group of n
     buses anchored to its median, s the robust SD of the log gains around their groups' medians (pooled
-    over the groups of ≥ 2 buses); 0 for a group anchored to given buses; s for a one-bus group."""
+    over the groups of ≥ 2 buses); 0 for a group anchored to given buses; s for a one-bus group;
+    1.2533 · σ / √m for a group anchored to the median of m surveyed segments (σ: `_reference_spread`)."""
     out = np.zeros(g.size)
     dev = np.concatenate([g[groups == k] - np.median(g[groups == k]) for k in np.unique(groups)
                           if np.sum(groups == k) >= 2] or [np.zeros(0)])
@@ -160,6 +240,10 @@ def _anchor_se(g: np.ndarray, groups: np.ndarray, anchor: np.ndarray | None) -> 
     for k in np.unique(groups):
         sel = groups == k
         if anchor is not None and (sel & anchor).any():
+            continue
+        m = int(n_ref[sel][0]) if n_ref is not None else 0
+        if m > 0:
+            out[sel] = (1.2533 if m > 2 else 1.0) * reference_spread / np.sqrt(m)   # the median of 1 or 2 is their mean
             continue
         n = int(sel.sum())
         out[sel] = spread if n == 1 else 1.2533 * spread / np.sqrt(n)

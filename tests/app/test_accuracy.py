@@ -127,6 +127,12 @@ def test_every_row_on_the_same_segments_and_passes(tmp_path, truth_dir):
         cmp = accuracy.estimator_comparison(st, truth_dir, TABLE, min_passes=3)
     assert cmp["segments_compared"] == 2 and [r["segment_id"] for r in cmp["segments"]] == ["A", "C"]
     assert cmp["passes_compared"] == 7 and cmp["usable_passes"] == 11
+    (tmp_path / "again").mkdir()
+    with _store_and_truth(tmp_path / "again", truth_dir) as st:   # a surveyed segment is the reference: not compared
+        surveyed = accuracy.estimator_comparison(st, truth_dir, TABLE, min_passes=3, exclude={"A"})
+        rep = accuracy.map_report(st, truth_dir, min_passes=3, exclude={"A"})
+    assert [r["segment_id"] for r in surveyed["segments"]] == ["C"] and surveyed["segments_surveyed_excluded"] == 1
+    assert "A" not in {row["segment_id"] for row in rep.rows}
     assert cmp["passes_left_out"] == {"no_reconstruction": 1, "no_truth_pass": 1}
     a, c = cmp["segments"]
     # A: reconstruction median of 2.0 2.2 1.8 2.1 = 2.05; ratio 0.44/0.2 = 2.2 (TABLE and Table 8's b1(40) = 0.14: 3.14);

@@ -6,6 +6,8 @@ runs; a smaller fleet would not hold a step with a warm-up before it and 100+ pa
 
 from __future__ import annotations
 
+import numpy as np
+
 from busride.app.aggregator import Aggregator
 from busride.app.passbatch import PassPublisher
 from busride.app.status import short_status
@@ -56,3 +58,29 @@ def test_fleet_gains_at_a_cadence_equal_the_on_demand_run(tmp_path):
     assert {a.segment_id: a.properties for a in other.aggregates()} == live
     other.close()
     store.close()
+
+
+def test_the_cadence_anchors_to_a_profiler_survey(tmp_path):
+    """``[aggregator] fleet_survey``: the cadence's gains tied to the surveyed segments (the fleet reads
+    them 25 % low: every gain ÷ 1.25 of its median-anchored value), counted in the status."""
+    import pytest
+
+    passes, segs, truth, _ = synthetic_fleet(trips=6)
+    survey = {}
+    for sid in ("r0-4", "r3-11", "r6-20", "r1-7", "r5-30"):
+        mine = [p.iri_m_per_km / truth[p.bus_id] for p in passes if p.segment_id == sid]
+        survey[sid] = 1.25 * float(np.exp(np.mean(np.log(mine))))
+    store = SegmentStore(tmp_path / "agg.sqlite")
+    store.upsert_segments(segs)
+    store.upsert_passes(passes)
+    agg_s = _session(listen=f"tcp/127.0.0.1:{free_tcp_port()}")
+    agg = Aggregator(agg_s, store, min_passes=3, fleet_gains_s=0.0, fleet_bootstrap=0, fleet_survey=survey)
+    try:
+        agg.calibrate_fleet()
+        assert agg.fleet["anchored_to_survey"] == len(truth)
+        for b in store.buses():
+            assert b.gain == pytest.approx(truth[b.bus_id] / 1.25, rel=0.03), b.bus_id
+    finally:
+        agg.close()
+        agg_s.close()
+        store.close()

@@ -131,6 +131,8 @@ def test_minimal_config_gets_documented_defaults(tmp_path):
     (MINIMAL + '[ingest]\nflush_s = 0\n', ["[ingest]", "'flush_s' must be positive", "0.0"]),
     (MINIMAL + '[map]\nevery_s = -1\n', ["[map]", "'every_s' must be >= 0"]),
     (MINIMAL + '[aggregator]\nmin_passes = 0\n', ["'min_passes' must be at least 1"]),
+    (MINIMAL + '[aggregator]\nfleet_survey = "nowhere.csv"\n', ["[aggregator]", "fleet_survey", "nowhere.csv: no such file"]),
+    (MINIMAL + '[aggregator]\nfleet_survey_se = 1.5\n', ["[aggregator]", "'fleet_survey_se'", "1.5"]),
     (MINIMAL + 'estimator = "spectral"\n', ["[pipeline]", "estimator must be one of 'reconstruction', 'ratio'", "'spectral'"]),
     (MINIMAL + 'sensor_noise_m_s2 = -0.1\n', ["[pipeline]", "sensor_noise_m_s2", "-0.1"]),
     (MINIMAL + 'seat_ahead_m = 3.0\nwheelbase_m = 5.9\n', ["[pipeline]", "0.4 × wheelbase_m", "3.0"]),

@@ -26,14 +26,20 @@ def _replay(demo: Path, store: Path, *extra: str) -> None:
 def test_replay_of_a_realistic_demo_takes_its_pipeline_settings(tmp_path: Path):
     demo = tmp_path / "demo"
     run_cli("demo", "--out", str(demo), "--scenario", "realistic", "--buses", "4", "--duration", "300", "--seed", "2",
-            "--no-progress", "--calibration-profiles", "20", "--start", _START, check=True, timeout=900)
+            "--no-progress", "--calibration-profiles", "20", "--start", _START, "--survey-segments", "2", check=True,
+            timeout=900)
     settings = json.loads((demo / "summary.json").read_text())["pipeline"]
     assert settings["seat_ahead_m"] > 0 and settings["wheelbase_m"] > settings["seat_ahead_m"]
 
     same, plain = tmp_path / "same.sqlite", tmp_path / "plain.sqlite"
     _replay(demo, same, "--estimator", settings["estimator"], "--sensor-noise-m-s2", repr(settings["noise_m_s2"]),
-            "--seat-ahead-m", repr(settings["seat_ahead_m"]), "--wheelbase-m", repr(settings["wheelbase_m"]))
+            "--seat-ahead-m", repr(settings["seat_ahead_m"]), "--wheelbase-m", repr(settings["wheelbase_m"]),
+            "--survey", str(demo / "survey.csv"))
     _replay(demo, plain)
+    # the per-bus table too: the replay's fleet calibration anchored to the demo's survey, as the demo's was
+    assert (demo / "survey.csv").read_text().count("\n") > 1
+    buses = "SELECT bus_id, gain, gain_ci_low, gain_ci_high FROM buses ORDER BY bus_id"
+    assert sqlite3.connect(same).execute(buses).fetchall() == sqlite3.connect(demo / "segments.sqlite").execute(buses).fetchall()
     live = sqlite3.connect(demo / "segments.sqlite").execute(_PASSES).fetchall()
     again = sqlite3.connect(same).execute(_PASSES).fetchall()
     other = sqlite3.connect(plain).execute(_PASSES).fetchall()

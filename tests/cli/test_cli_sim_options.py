@@ -72,14 +72,23 @@ def test_bad_faults_are_one_clear_error(cli, tmp_path: Path, command: str, args:
 
 def test_demo_faults_reach_the_per_bus_table_the_export_and_the_log(cli, tmp_path: Path):
     """Each injected fault flagged on its bus, no sample flag on the others: simulator → Zenoh → ingest →
-    stage → store, then `busride export buses` (real processes)."""
+    stage → store, then `busride export buses` (real processes). With a profiler survey (`--survey-segments`)."""
     import json
 
     out = tmp_path / "demo"
     r = cli("demo", "--out", str(out), "--scenario", "realistic", "--drift", "none", "--buses", "7", "--duration", "240",
             "--seed", "3", "--calibration-profiles", "4", "--no-progress", "--start", "2026-12-01T08:00:00Z",
             "--fault", "bus001:clip@1.5", "--fault", "bus002:resonance@12", "--fault", "bus003:jitter@0.2",
-            "--fault", "bus004:dropout@5", check=True, timeout=900)
+            "--fault", "bus004:dropout@5", "--survey-segments", "2", check=True, timeout=900)
+    # the simulated profiler survey: the truth within its 2 % error, anchoring the gains, not compared
+    with open(out / "truth" / "segments.csv", newline="") as f:
+        true_iri = {s["segment_id"]: float(s["iri_m_per_km"]) for s in csv.DictReader(f)}
+    with open(out / "survey.csv", newline="") as f:
+        survey = {s["segment_id"]: float(s["iri_m_per_km"]) for s in csv.DictReader(f)}
+    assert survey and all(abs(v / true_iri[sid] - 1) < 0.1 for sid, v in survey.items())
+    assert "profiler survey:" in r.stdout
+    acc = json.loads((out / "accuracy.json").read_text())
+    assert not set(survey) & {row["segment_id"] for row in acc["segments"]}
     with open(out / "truth" / "buses.csv", newline="") as f:
         assert [b["faults"] for b in csv.DictReader(f)] == ["", "clip@1.5", "resonance@12", "jitter@0.2%", "dropout@5%", "", ""]
     rows = json.loads(cli("export", "buses", "--store", str(out / "segments.sqlite"), "--format", "json", check=True).stdout)

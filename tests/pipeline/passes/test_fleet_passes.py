@@ -129,6 +129,44 @@ def test_calibrate_fleet_and_export_buses_commands(tmp_path, cli):
     assert bad.returncode == 2 and "needs --store" in bad.stderr
 
 
+def test_calibrate_fleet_survey_anchors_the_gains_to_the_surveyed_segments(tmp_path, cli):
+    """`busride calibrate fleet --survey FILE`: the fleet reads every road 25 % low against a profiler
+    survey of five segments, so every gain comes out ÷ 1.25 of its median-anchored value (the
+    fleet's whole level tied to the survey); a survey the store never drove, or a bad IRI, is one
+    clear error."""
+    import json
+
+    passes, segs, truth, _ = synthetic_fleet(trips=9)
+    db = tmp_path / "f.db"
+    with SegmentStore(db) as st:
+        st.upsert_segments(segs)
+        st.upsert_passes(passes)
+    # the surveyed IRI: each segment's passes with the true gains divided out (independent of the fit), × 1.25
+    sids = [f"r{r}-{k}" for r in (0, 3, 6) for k in (4, 11)][:5]
+    rows = ["segment_id,iri_m_per_km"]
+    for sid in sids:
+        mine = [p.iri_m_per_km / truth[p.bus_id] for p in passes if p.segment_id == sid]
+        rows.append(f"{sid},{1.25 * float(np.exp(np.mean(np.log(mine)))):.5f}")
+    survey = tmp_path / "survey.csv"
+    survey.write_text("\n".join(rows) + "\n")
+    r = cli("calibrate", "fleet", "--store", str(db), "--bootstrap", "20", "--survey", str(survey), "--format", "json",
+            check=True)
+    out = json.loads(r.stdout)
+    assert set(out["anchored_by"].values()) == {"reference"}
+    g = {b["bus_id"]: b["gain"] for b in out["buses"]}
+    for b, t in truth.items():
+        assert g[b] == pytest.approx(t / 1.25, rel=0.03), b
+    text = cli("calibrate", "fleet", "--store", str(db), "--bootstrap", "0", "--survey", str(survey), check=True).stdout
+    assert "anchored to the survey's segments: bus000" in text
+    other = tmp_path / "other.csv"
+    other.write_text("segment_id,iri_m_per_km\nnowhere-1,3.0\n")
+    bad = cli("calibrate", "fleet", "--store", str(db), "--survey", str(other))
+    assert bad.returncode == 2 and "none of its 1 segments has a usable pass" in bad.stderr
+    other.write_text("segment_id,iri_m_per_km\nr0-4,-2\n")
+    bad = cli("calibrate", "fleet", "--store", str(db), "--survey", str(other))
+    assert bad.returncode == 2 and "iri_m_per_km" in bad.stderr and "line 2" in bad.stderr
+
+
 def test_a_writer_picks_up_a_table_another_process_wrote(tmp_path):
     from busride.pipeline.passes.fleet import GainsWatch
     from busride.storage.segments import BusRecord

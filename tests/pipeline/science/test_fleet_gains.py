@@ -31,6 +31,67 @@ def test_noise_free_fleet_is_solved_exactly_and_anchored_to_the_median_bus():
     assert np.allclose(anchored.log_gain, g - g[[3, 7]].mean(), atol=1e-9)
 
 
+def _two_groups(noise=0.0, seed=1):
+    """Two fleets that share no segment (an isolated route group), each its own true log gains and
+    roads; y = s + g (+ pass noise). Returns also each group's true segment values s."""
+    out_bus, out_seg, out_y, out_g, out_s = [], [], [], [], []
+    # the main group's median bus reads 2 % low, the small group's 5 % high (their buses' own mechanics)
+    for prefix, n_bus, level, sd in (("", 12, -0.02, seed), ("x", 4, 0.05, seed + 1)):
+        bus, seg, y, g = _fleet(seed=sd, n_bus=n_bus, noise=noise)
+        _, _, y0, _ = _fleet(seed=sd, n_bus=n_bus, noise=0.0)   # the same draws without the pass noise
+        shift = level - np.median(g)
+        out_bus += [prefix + b for b in bus]
+        out_seg += [prefix + k for k in seg]
+        out_y.append(y + shift)
+        out_g.append(g + shift)
+        out_s.append({prefix + k: v - g[int(b[1:])] for b, k, v in zip(bus, seg, y0)})
+    return out_bus, out_seg, np.concatenate(out_y), np.concatenate(out_g), out_s[0], out_s[1]
+
+
+def test_surveyed_segments_anchor_each_group_absolutely():
+    bus, seg, y, g, s_a, s_b = _two_groups()
+    plain = fit_fleet_gains(bus, seg, y, bootstrap=0)
+    assert sorted(set(plain.group)) == [0, 1] and set(plain.anchored_by) == {"median"}
+    order = np.argsort([b for b in dict.fromkeys(bus)])      # fit's bus order: sorted ids
+    truth = g[order]
+    # each group at its own median bus: off by that bus's reading, −2 % and +5 %
+    assert np.allclose(plain.log_gain - truth, np.where(plain.group == 0, 0.02, -0.05), atol=1e-9)
+    # a noise-free survey of two segments per group: every bus's absolute gain, exactly
+    survey = {sid: float(np.exp(v)) for sid, v in list(s_a.items())[:2] + list(s_b.items())[:2]}
+    fit = fit_fleet_gains(bus, seg, y, bootstrap=0, reference=survey)
+    assert np.allclose(fit.log_gain, truth, atol=1e-9)
+    assert set(fit.anchored_by) == {"reference"} and set(fit.reference_segments.tolist()) == {2}
+    # the segment effects are the surveyed roads' log IRI
+    eff = dict(zip(fit.segment_ids, fit.segment_effect))
+    assert all(eff[sid] == pytest.approx(v, abs=1e-9) for sid, v in list(s_a.items()) + list(s_b.items()))
+    # a group without a surveyed segment keeps its median bus; anchor buses take precedence
+    only_b = fit_fleet_gains(bus, seg, y, bootstrap=0, reference=dict(list(survey.items())[2:]),
+                             anchor_buses=["xb01"])
+    by = dict(zip(only_b.bus_ids, only_b.anchored_by))
+    assert by["b00"] == "median" and by["xb00"] == "buses"
+    assert only_b.log_gain[only_b.bus_ids.index("xb01")] == pytest.approx(0.0, abs=1e-12)
+    with pytest.raises(ValueError, match="> 0"):
+        fit_fleet_gains(bus, seg, y, bootstrap=0, reference={seg[0]: 0.0})
+
+
+def test_a_noisy_survey_anchors_within_its_error_and_the_interval_carries_it():
+    """Survey IRIs with 3 % error on 4 segments per group: the isolated group's level lands within
+    ≈ 3 % / √4 · 3 of the truth, and its anchor SE is the median's of 4 such segments."""
+    rng = np.random.default_rng(7)
+    bus, seg, y, g, s_a, s_b = _two_groups(noise=0.05, seed=3)
+    survey = {sid: float(np.exp(v + rng.normal(0, 0.03))) for sid, v in list(s_a.items())[:4] + list(s_b.items())[:4]}
+    fit = fit_fleet_gains(bus, seg, y, bootstrap=100, seed=1, reference=survey, reference_rel_se=0.03)
+    truth = g[np.argsort([b for b in dict.fromkeys(bus)])]
+    err = fit.log_gain - truth
+    assert np.max(np.abs(err)) < 0.06
+    # 1.2533 · σ / √4, σ the surveyed segments' scatter about their group: the survey's 0.03 and the
+    # segment effects' own noise (0.05 per pass over ≈ 20 passes: ≈ 0.01)
+    assert np.all(fit.anchor_se == fit.anchor_se[0])
+    assert 1.2533 * 0.02 / 2 < fit.anchor_se[0] < 1.2533 * 0.05 / 2
+    inside = (fit.gain_ci_low <= np.exp(truth)) & (np.exp(truth) <= fit.gain_ci_high)
+    assert inside.mean() >= 0.75
+
+
 def test_gains_recovered_and_bootstrap_interval_covers():
     hits = n = 0
     for seed in range(4):
