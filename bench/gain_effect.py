@@ -4,7 +4,7 @@ without gain errors (``--sensor-gain-spread 0 --drift none``) — and the map's 
 the segments ≥ 80 m with ≥ 5 usable passes (and a known true IRI) of each, and their difference in
 percentage points. Goal: the difference ≤ 0.5 points.
 
-    python bench/gain_effect.py [--seed 1] [--buses 16] [--duration S] [--out DIR] [--json FILE]
+    python bench/gain_effect.py [--seed 1] [--buses 16] [--duration S] [--survey-segments N] [--out DIR] [--json FILE]
     python bench/gain_effect.py --reuse DIR [--refit]     # score two runs already in DIR/{gains,no_gains}
 
 The two demos run one after the other (``busride demo`` as a real process each, ≈ 5–10 min each on a
@@ -46,10 +46,11 @@ def _busride() -> list[str]:
     return [str(exe)] if exe.exists() else [sys.executable, "-m", "busride"]
 
 
-def run_demo(out: Path, seed: int, buses: int, duration: float | None, no_gain_errors: bool) -> float:
+def run_demo(out: Path, seed: int, buses: int, duration: float | None, no_gain_errors: bool,
+             survey_segments: int = 0) -> float:
     """One realistic demo into ``out``; its wall time (s)."""
     cmd = _busride() + ["demo", "--scenario", "realistic", "--start", START, "--seed", str(seed),
-                        "--buses", str(buses), "--out", str(out), "--no-progress"]
+                        "--buses", str(buses), "--out", str(out), "--no-progress", "--survey-segments", str(survey_segments)]
     if duration is not None:
         cmd += ["--duration", str(duration)]
     if no_gain_errors:
@@ -59,8 +60,17 @@ def run_demo(out: Path, seed: int, buses: int, duration: float | None, no_gain_e
     return time.monotonic() - t0
 
 
-def score(out: Path, refit: bool = False) -> dict[str, Any]:
-    """The map's median |IRI error| on segments ≥ 80 m with ≥ 5 usable passes (module doc)."""
+def surveyed(*runs: Path) -> set[str]:
+    """The segments of the runs' profiler surveys (``survey.csv``, ``--survey-segments``): left out of
+    both scores, so that the two runs are compared on the same segments."""
+    from busride.core.csvinput import read_survey
+
+    return set().union(*(read_survey(str(r / "survey.csv")) for r in runs if (r / "survey.csv").exists()))
+
+
+def score(out: Path, refit: bool = False, exclude: set[str] = frozenset()) -> dict[str, Any]:
+    """The map's median |IRI error| on segments ≥ 80 m with ≥ 5 usable passes (module doc), but
+    ``exclude``. ``refit`` re-runs the calibration anchored to the run's own survey if it has one."""
     from busride.app.accuracy import read_truth_segments
     from busride.storage.segments import open_store
 
@@ -76,7 +86,9 @@ def score(out: Path, refit: bool = False) -> dict[str, Any]:
             shutil.copy(db, copy)
             db = copy
             st = open_store(str(db))
-            calibrate_fleet(st, Summarizer(store_min_passes(st)))
+            from busride.core.csvinput import read_survey
+            own = read_survey(str(out / "survey.csv")) if (out / "survey.csv").exists() else None
+            calibrate_fleet(st, Summarizer(store_min_passes(st)), reference=own)
             st.close()
         st = open_store(str(db))
         lengths = {s.segment_id: float(s.length_m) for s in st.segments()}
@@ -87,7 +99,7 @@ def score(out: Path, refit: bool = False) -> dict[str, Any]:
     rel = []
     for sid, p in aggs.items():
         iri = p.get("iri_m_per_km")
-        if sid not in truth or iri is None or not np.isfinite(iri):
+        if sid not in truth or sid in exclude or iri is None or not np.isfinite(iri):
             continue
         if lengths.get(sid, 0.0) >= MIN_LENGTH_M and (p.get("passes") or 0) >= MIN_PASSES:
             rel.append(iri / truth[sid] - 1.0)
@@ -139,6 +151,9 @@ def main() -> int:
     ap.add_argument("--out", metavar="DIR", help="keep the two runs in DIR/gains and DIR/no_gains (default: a temporary folder)")
     ap.add_argument("--reuse", metavar="DIR", help="score the runs already in DIR/gains and DIR/no_gains")
     ap.add_argument("--refit", action="store_true", help="with --reuse: re-run the fleet cross-calibration first")
+    ap.add_argument("--survey-segments", type=int, default=0, metavar="N",
+                    help="both demos anchor their fleet gains to a simulated profiler survey of N segments per group "
+                         "(busride demo --survey-segments); the segments of both surveys are left out of both scores")
     ap.add_argument("--json", metavar="FILE", help="write the figures as JSON ('-' = stdout)")
     a = ap.parse_args()
     tmp = None
@@ -149,9 +164,10 @@ def main() -> int:
         base = Path(a.out) if a.out else Path(tmp := tempfile.mkdtemp(prefix="gain_effect-"))
         base.mkdir(parents=True, exist_ok=True)
         for name, off in (("gains", False), ("no_gains", True)):
-            walls[name] = run_demo(base / name, a.seed, a.buses, a.duration, off)
+            walls[name] = run_demo(base / name, a.seed, a.buses, a.duration, off, a.survey_segments)
     try:
-        with_g, without = score(base / "gains", a.refit), score(base / "no_gains", a.refit)
+        out = surveyed(base / "gains", base / "no_gains")
+        with_g, without = score(base / "gains", a.refit, out), score(base / "no_gains", a.refit, out)
     finally:
         if tmp:
             shutil.rmtree(tmp, ignore_errors=True)
@@ -160,7 +176,7 @@ def main() -> int:
     body = {"seed": a.seed, "buses": a.buses, "min_length_m": MIN_LENGTH_M, "min_passes": MIN_PASSES,
             "with_gain_errors": with_g, "without_gain_errors": without, "difference_points": diff,
             "goal_points": 0.5, "met": bool(abs(diff) <= 0.5), "wall_s": walls, "refit": a.refit,
-            "gain_errors": gains}
+            "gain_errors": gains, "surveyed_segments_excluded": len(out)}
     print(f"map median |IRI error|, segments ≥ {MIN_LENGTH_M:g} m with ≥ {MIN_PASSES} passes: "
           f"with gain errors {with_g['median_abs_err']:.2%} ({with_g['segments']} segments), "
           f"without {without['median_abs_err']:.2%} ({without['segments']} segments); "
