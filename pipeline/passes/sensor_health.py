@@ -19,10 +19,14 @@ the spectrum takes one chunk in SPECTRUM_EVERY (its FFT was most of the cost). T
   spectrum shape (the buses of the same rate this stage sees, each normalised by its median bin; at
   least MIN_FLEET of them): the log ratio minus its median over RESONANCE_WINDOW bins (≈ 22 Hz)
   removes what is broad (gain, route, speed); a loose mount's resonance (a few bins) stands out.
-  Flagged when the peak ratio in RESONANCE_BAND exceeds RESONANCE_RATIO. The band starts at 7 Hz,
-  above the bus's own body (≈ 1.5 Hz) and seat (≈ 4–5 Hz) modes: they differ from bus to bus with its
-  parameters and look narrow at this resolution (a healthy bus of ±5 % parameters reached ×2.5 at
-  4.4 Hz). Chunks with clipped samples stay out of the spectrum (clipping's harmonics are not the
+  Flagged when the peak ratio in RESONANCE_BAND exceeds RESONANCE_RATIO. The band starts at 11.5 Hz,
+  above the bus's own body (≈ 1.5 Hz), seat (≈ 2–5 Hz) and wheel-hop (≈ 10 Hz: √((k1 + k2)/μ) of the
+  quarter-bus) modes: they differ from bus to bus with its parameters and look narrow at this
+  resolution (a healthy bus of ±5 % parameters reached ×2.5 at 4.4 Hz, and judged live ×6.6 at
+  8.8 Hz with the band from 7 Hz); a mount resonating below 11.5 Hz cannot be told from the bus's own
+  wheel hop. A bus's resonance is judged from RESONANCE_MIN_FRAMES frames on (≈ 5 min of driving):
+  earlier, live, a healthy bus reached ×4.0 at 11.7 Hz (the realistic demo city, seeds 1–5, every
+  periodic judgement: docs/calibration.md). Chunks with clipped samples stay out of the spectrum (clipping's harmonics are not the
   mount's). A spectrum against itself
   (its own median filter) does not work: the seat spectrum falls by four decades from 3 to 20 Hz,
   and a median filter follows a monotonic slope through a peak. A resonance is visible only where
@@ -54,7 +58,7 @@ CLIP_SHARE = 1e-4          # share of samples at full scale above which ``clippi
 CLIP_RUN = 3               # equal consecutive values at the extreme that count as clipped (fixed: 3)
 RESONANCE_RATIO = 3.0      # narrow-peak ratio (PSD / median-filtered PSD) above which ``mount_resonance``
 RESONANCE_WINDOW = 15      # median filter width, bins
-RESONANCE_BAND = (7.0, 150.0)   # Hz searched (clipped to 0.45 × rate): above the bus's own body and seat modes
+RESONANCE_BAND = (11.5, 150.0)  # Hz searched (clipped to 0.45 × rate): above the bus's own body, seat and wheel-hop modes
 NPERSEG = 512
 SPECTRUM_EVERY = 2         # chunks (of ≥ NPERSEG samples) between two that go into the spectrum
 GPS_GAP_S = 5.0            # a gap: no fix for more than this …
@@ -67,6 +71,8 @@ MIN_ACCEL_S = 120.0        # samples (s) before any accel flag
 MIN_GPS_S = 900.0          # GPS time (s) before any GPS flag (outages come in 5–60 s episodes)
 MIN_FRAMES = 60            # spectrum frames before a bus is judged or joins the reference: a log-PSD
                            # bin's sd is ≈ 1/√frames, so the largest of ≈ 100 healthy bins stays < ×1.6
+RESONANCE_MIN_FRAMES = 150 # frames before a bus's resonance is judged (a bus judged live at 60–150 frames
+                           # reached ×4.0 healthy: module doc)
 MIN_FLEET = 4              # buses of one rate needed for the fleet's reference spectrum
 EVAL_EVERY = 30            # records of a bus between re-evaluations of its flags
 _HANN = np.hanning(NPERSEG).astype(np.float32)
@@ -288,7 +294,7 @@ class SensorHealth:
             "gps_outlier_share": st.outliers / (st.fixes + st.outliers) if st.fixes else nan,
             "gps_hdop_median": nan,
         }
-        ref = self._reference(st.rate_hz) if st.psd is not None and st.frames >= MIN_FRAMES else None
+        ref = self._reference(st.rate_hz) if st.psd is not None and st.frames >= RESONANCE_MIN_FRAMES else None
         if ref is not None and st.psd is not None:
             freqs = np.fft.rfftfreq(NPERSEG, 1.0 / st.rate_hz)
             band = (RESONANCE_BAND[0], min(RESONANCE_BAND[1], 0.45 * st.rate_hz))

@@ -76,7 +76,7 @@ def test_demo_faults_reach_the_per_bus_table_the_export_and_the_log(cli, tmp_pat
     import json
 
     out = tmp_path / "demo"
-    r = cli("demo", "--out", str(out), "--scenario", "realistic", "--drift", "none", "--buses", "7", "--duration", "240",
+    r = cli("demo", "--out", str(out), "--scenario", "realistic", "--drift", "none", "--buses", "7", "--duration", "360",
             "--seed", "3", "--calibration-profiles", "4", "--no-progress", "--start", "2026-12-01T08:00:00Z",
             "--fault", "bus001:clip@1.5", "--fault", "bus002:resonance@12", "--fault", "bus003:jitter@0.2",
             "--fault", "bus004:dropout@5", "--survey-segments", "2", check=True, timeout=900)

@@ -104,10 +104,10 @@ def test_resonance_stands_out_against_the_fleet_and_broad_differences_do_not():
         if i == 4:
             x = signal.sosfilt(signal.butter(2, 25.0, fs=FS, output="sos"), x)   # a broad tilt: not a resonance
         if i == 5:
-            x = _mount(x, 10.0)
+            x = _mount(x, 16.0)
         _feed(mon, f"b{i}", x + np.random.default_rng(i).standard_normal(x.size) * 0.002)
     ratios = {b: mon.metrics(b)["resonance_ratio"] for b in mon.bus_ids()}
-    assert ratios["b5"] > 2 * sh.RESONANCE_RATIO and mon.metrics("b5")["resonance_hz"] == pytest.approx(10.0, abs=1.5)
+    assert ratios["b5"] > 2 * sh.RESONANCE_RATIO and mon.metrics("b5")["resonance_hz"] == pytest.approx(16.0, abs=1.5)
     assert max(v for b, v in ratios.items() if b != "b5") < sh.RESONANCE_RATIO / 2
     assert [b for b in mon.bus_ids() if "mount_resonance" in mon.flags(b)] == ["b5"]
 
@@ -139,7 +139,7 @@ def test_injected_faults_are_flagged_on_their_bus_and_nowhere_else():
     from busride.edge.sim.scenario import apply_scenario
 
     faults = ("bus001:clip@1.5", "bus002:resonance@12", "bus003:jitter@0.2", "bus004:dropout@5")
-    params = apply_scenario(SimParams(n_buses=7, duration_s=240, seed=3), "realistic",
+    params = apply_scenario(SimParams(n_buses=7, duration_s=360, seed=3), "realistic",
                             faults=tuple(parse_fault(f) for f in faults))
     mon = SensorHealth()
     for rec in FleetSim(params=params).records():
@@ -159,7 +159,7 @@ def test_the_end_of_a_stream_judges_every_bus_whatever_order_its_records_came_in
     from busride.pipeline.passes.fleet import SensorHealthSync
     from busride.storage.segments import SegmentStore
 
-    params = apply_scenario(SimParams(n_buses=7, duration_s=240, seed=3), "realistic",
+    params = apply_scenario(SimParams(n_buses=7, duration_s=360, seed=3), "realistic",
                             faults=(parse_fault("bus002:resonance@12"),))
     recs = sorted(FleetSim(params=params).records(), key=lambda r: r.bus_id != "bus002")   # stable: per bus in order
     st = SegmentStore(tmp_path / "s.db")
