@@ -41,7 +41,9 @@ def run(seed: int, buses: int, duration: float, faults: tuple, city: str = "grid
     mon = SensorHealth()
     live: dict[str, list[float]] = {}
     for rec in sim.records():
-        if mon.observe(rec) or (rec.bus_id in mon.bus_ids() and mon._buses[rec.bus_id].since_eval == 0):
+        mon.observe(rec)
+        st = mon._buses.get(rec.bus_id)
+        if st is not None and st.since_eval == 0:   # the record that triggered a periodic judgement
             r = mon.metrics(rec.bus_id)["resonance_ratio"]      # a periodic judgement (every EVAL_EVERY records)
             if np.isfinite(r):
                 live.setdefault(rec.bus_id, []).append(float(r))

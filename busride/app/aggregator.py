@@ -27,6 +27,7 @@ from typing import Any, Mapping
 from busride import wire
 from busride.app.pass_checks import check_batch
 from busride.app.passbatch import PassBatch, confirm, receive_batch
+from busride.core.csvinput import DEFAULT_SURVEY_SE
 
 log = logging.getLogger(__name__)
 
@@ -35,7 +36,7 @@ class Aggregator:
     def __init__(self, session: Any, store: Any, min_passes: int = 3, known_workers: tuple[str, ...] = (),
                  segment_ids: set[str] | None = None, *, calibration: Mapping[str, Any] | None = None,
                  fleet_gains_s: float = 0.0, fleet_bootstrap: int = 200,
-                 fleet_survey: Mapping[str, float] | None = None, fleet_survey_se: float = 0.02) -> None:
+                 fleet_survey: Mapping[str, float] | None = None, fleet_survey_se: float = DEFAULT_SURVEY_SE) -> None:
         from busride.pipeline.passes.aggregate import Summarizer
         from busride.pipeline.passes.fleet import GainsWatch, gains_from_store
 

@@ -12,6 +12,7 @@ from pathlib import Path
 from typing import Any
 
 from busride import wire
+from busride.core.csvinput import DEFAULT_SURVEY_SE
 from busride.core.errors import UserError
 from busride.wire.keys import DEFAULT_FLEET
 from busride.ingest.zconf import check_endpoint
@@ -86,7 +87,7 @@ class AggregatorSection:
     # A profiler survey (CSV segment_id,iri_m_per_km) that anchors each group of buses driving its
     # segments, instead of the group's median bus (docs/calibration.md); "" = none.
     fleet_survey: str = ""
-    fleet_survey_se: float = 0.02            # the survey's relative SE per segment
+    fleet_survey_se: float = DEFAULT_SURVEY_SE   # the survey's relative SE per segment
 
 
 @dataclass

@@ -21,12 +21,13 @@ from typing import Any, Mapping
 import numpy as np
 
 from busride.app.accuracy import read_truth_segments
+from busride.core.csvinput import DEFAULT_SURVEY_SE
 
 SURVEY_MIN_LENGTH_M = 80.0
 
 
 def simulate_survey(store: Any, truth_dir: str | Path, groups: Mapping[str, int], per_group: int, *, seed: int,
-                    rel_se: float = 0.02, min_passes: int = 2) -> dict[str, float]:
+                    rel_se: float = DEFAULT_SURVEY_SE, min_passes: int = 2) -> dict[str, float]:
     """{segment id: surveyed IRI} — ``per_group`` segments of every group of buses (module doc)."""
     truth = read_truth_segments(truth_dir)
     lengths = {s.segment_id: float(s.length_m) for s in store.segments()}

@@ -16,7 +16,7 @@ from typing import Any
 import numpy as np
 
 from busride.cli.options import ESTIMATOR_CHOICES
-from busride.core.csvinput import checked_number, read_csv_rows, read_survey
+from busride.core.csvinput import DEFAULT_SURVEY_SE, checked_number, read_csv_rows, read_survey
 from busride.core.errors import UserError
 from busride.core.limits import MAX_ABS_ACCEL_M_S2, MAX_RATE_HZ, MAX_SPEED_KMH
 from busride.core.output import FORMATS, to_csv, to_json, to_text_table
@@ -345,13 +345,13 @@ def _cmd_calibrate_fleet(args: argparse.Namespace) -> int:
     anchors = tuple(b for b in (args.anchor or "").split(",") if b)
     survey = read_survey(args.survey) if args.survey else None
     with _open_store(args.store) as st:
-        known = {p.bus_id for p in st.passes()}
-        missing = [b for b in anchors if b not in known]
+        stored = st.passes() if anchors or survey is not None else []   # one read for both checks
+        missing = [b for b in anchors if b not in {p.bus_id for p in stored}]
         if missing:
             raise UserError(f"--anchor: no passes of {', '.join(missing)} in {args.store}")
         summ = Summarizer(segment_counts(st)["min_passes"], calibration=tables or None)
         if survey is not None:
-            driven = {p.segment_id for p in st.passes(usable_only=True)}
+            driven = {p.segment_id for p in stored if not p.flags}   # usable: no flag (the fit's passes)
             if not driven & set(survey):
                 raise UserError(f"--survey {args.survey}: none of its {len(survey)} segments has a usable pass in "
                                 f"{args.store} (segment ids as in `busride export segments`)")
@@ -594,8 +594,8 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     p.add_argument("--survey", metavar="SURVEY.csv", help="field calibration: surveyed IRI, columns segment_id,iri_m_per_km; "
                                                          "calibrate fleet: anchor each group of buses to the surveyed "
                                                          "segments it drives (instead of its median bus)")
-    p.add_argument("--survey-se", type=float, default=0.02, metavar="F",
-                   help="calibrate fleet: the survey's relative SE per segment (default: 0.02, a class-1 profiler)")
+    p.add_argument("--survey-se", type=float, default=DEFAULT_SURVEY_SE, metavar="F",
+                   help=f"calibrate fleet: the survey's relative SE per segment (default: {DEFAULT_SURVEY_SE:g}, a class-1 profiler)")
     p.add_argument("--passes", metavar="PASSES.csv",
                    help="field calibration: the pipeline's passes CSV (segment_id,bus_type,speed_kmh,bri_m_s2,flags); "
                         "only passes with empty flags are used")

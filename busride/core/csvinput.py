@@ -13,6 +13,8 @@ from busride.core.output import restore_cell
 
 #: (value, unit, why): the physical limit of a surveyed IRI (busride.core.limits; docs/science.md).
 IRI_LIMIT = (MAX_IRI_M_PER_KM, "m/km", "rougher than any road a bus drives; IRI in in/mi?")
+#: A profiler survey's relative SE per surveyed segment unless told (class-1 profilers repeat IRI within ≈ 2 %).
+DEFAULT_SURVEY_SE = 0.02
 
 
 def read_csv_rows(path: str, required: list[str]) -> tuple[list[dict[str, str]], list[int]]:

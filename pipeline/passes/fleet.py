@@ -25,6 +25,7 @@ import numpy as np
 
 from busride.pipeline.passes.aggregate import BusGain, Summarizer
 from busride.pipeline.science.drift import DEFAULT_H, DEFAULT_K, DEFAULT_WARMUP, cusum
+from busride.core.csvinput import DEFAULT_SURVEY_SE
 from busride.pipeline.science.fleet_gains import fit_fleet_gains
 from busride.pipeline.passes.sensor_health import SAMPLE_FLAGS, SensorHealth
 from busride.storage.segments import BusRecord
@@ -34,8 +35,6 @@ log = logging.getLogger(__name__)
 #: A bus needs this many segments shared with other buses before its gain is applied (else gain 1,
 #: health flag ``few_shared_segments``).
 DEFAULT_MIN_SHARED = 10
-#: A profiler survey's relative SE per segment (class-1 profilers repeat IRI within ≈ 2 %).
-DEFAULT_SURVEY_SE = 0.02
 _SINCE = "\x00since"   # pseudo-bus suffix for the passes after a detected change (never a real bus id)
 _MAD = 1.4826
 

@@ -26,9 +26,9 @@ the spectrum takes one chunk in SPECTRUM_EVERY (its FFT was most of the cost). T
   8.8 Hz with the band from 7 Hz); a mount resonating below 11.5 Hz cannot be told from the bus's own
   wheel hop. A bus's resonance is judged from RESONANCE_MIN_FRAMES frames on (≈ 5 min of driving):
   earlier, live, a healthy bus reached ×4.0 at 11.7 Hz (the realistic demo city, seeds 1–5, every
-  periodic judgement: docs/calibration.md). Chunks with clipped samples stay out of the spectrum (clipping's harmonics are not the
-  mount's). A spectrum against itself
-  (its own median filter) does not work: the seat spectrum falls by four decades from 3 to 20 Hz,
+  periodic judgement: docs/calibration.md). Chunks with clipped samples stay out of the spectrum
+  (clipping's harmonics are not the mount's). A spectrum against itself (its own median filter) does
+  not work: the seat spectrum falls by four decades from 3 to 20 Hz,
   and a median filter follows a monotonic slope through a peak. A resonance is visible only where
   the seat moves more than the sensor's noise (in the simulator up to ≈ 18 Hz: it has no engine or
   drivetrain vibration; a real bus excites more).

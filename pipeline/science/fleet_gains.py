@@ -45,6 +45,8 @@ from scipy import sparse, stats
 from scipy.sparse.csgraph import connected_components
 from scipy.sparse.linalg import spsolve
 
+from busride.core.csvinput import DEFAULT_SURVEY_SE
+
 HUBER_C = 1.345
 _MAD = 1.4826
 
@@ -118,7 +120,7 @@ def _solve(bi: np.ndarray, si: np.ndarray, ybar: np.ndarray, w: np.ndarray, n_bu
 def fit_fleet_gains(bus: Sequence[str], segment: Sequence[str], log_iri: np.ndarray, *,
                     anchor_buses: Sequence[str] = (), bootstrap: int = 200, seed: int = 0,
                     confidence: float = 0.95, reference: Mapping[str, float] | None = None,
-                    reference_rel_se: float = 0.02) -> FleetFit:
+                    reference_rel_se: float = DEFAULT_SURVEY_SE) -> FleetFit:
     """Gains of every bus in ``bus`` from passes (bus, segment, log IRI), vectorised (module doc).
     ``reference``: segment id → surveyed IRI (m/km, > 0), with the survey's relative SE per segment
     ``reference_rel_se``; surveyed segments no bus drove are ignored."""
