@@ -51,15 +51,32 @@ def main() -> int:
                     "on bench_fleet's traffic (Singapore extract, a 20 s stop every 600 m)")
     ap.add_argument("--latency-buses", type=int, default=120, help="buses of the latency run (default 120)")
     ap.add_argument("--kernel", choices=["numba", "numpy"], help="matcher kernels (default: the matcher's default)")
+    ap.add_argument("--option", action="append", default=[], metavar="NAME=VALUE",
+                    help="a MatchConfig field for the matcher under test, e.g. converge_margin=6 (repeatable)")
     a = ap.parse_args()
+    a.match_kw = _match_options(a)
     out: dict = {"machine": {"cores": os.cpu_count(), "load_avg_at_start": os.getloadavg()}, "busride": {}, "fastmm": {},
-                 "ratio_busride_over_fastmm": {}}
+                 "ratio_busride_over_fastmm": {}, "matcher_options": a.match_kw}
     try:
         return _latency(a, out) if a.latency else _run(a, out)
     finally:
         if a.json:
             out["machine"]["load_avg_at_end"] = os.getloadavg()
             Path(a.json).write_text(json.dumps(out, indent=1))
+
+
+def _match_options(a) -> dict:
+    """--kernel and every --option NAME=VALUE as FleetMatcher keywords (values typed as the field's default)."""
+    from busride.pipeline.matching.matcher import MatchConfig
+
+    kw: dict = {} if a.kernel is None else {"kernel": a.kernel}
+    defaults = MatchConfig()
+    for o in a.option:
+        name, sep, value = o.partition("=")
+        if not sep or not hasattr(defaults, name):
+            raise SystemExit(f"--option {o!r}: expected NAME=VALUE with NAME a MatchConfig field")
+        kw[name] = type(getattr(defaults, name))(value)
+    return kw
 
 
 def _latency(a, out: dict) -> int:
@@ -75,8 +92,7 @@ def _latency(a, out: dict) -> int:
     trace_of = np.arange(n) % len(traces)
     phase = np.array([rng.integers(0, max(1, len(traces[k]) - secs - 2)) for k in trace_of])
     ids = [ft.bus_id(b) for b in range(n)]
-    kw = {} if a.kernel is None else {"kernel": a.kernel}
-    m = FleetMatcher(net, **kw)
+    m = FleetMatcher(net, **a.match_kw)
     # the truth of the same traces (fleet_traffic.make_traces is deterministic: same routes, stops, seeds)
     from busride.pipeline.matching.synth import make_trace
 
@@ -117,6 +133,7 @@ def _latency(a, out: dict) -> int:
     res["max_s"] = float(q.max()) if len(q) else None
     res["over_5_s"] = int((q > 5.0).sum())
     res["over_10_s"] = int((q > 10.0).sum())
+    res["hist_1s"] = np.bincount(np.minimum(q, 30).astype(int), minlength=31).tolist() if len(q) else []  # [k, k+1) s; 30 = ≥ 30 s
     e = np.abs(np.asarray(err_exit))
     res["exit_error_vs_truth"] = {"n": len(e), "p50_s": float(np.median(e)), "p90_s": float(np.percentile(e, 90)),
                                   "p99_s": float(np.percentile(e, 99)), "over_5_s": int((e > 5).sum())}
@@ -162,7 +179,7 @@ def _run(a, out: dict) -> int:
         secs = 100000 if n == 1 else a.seconds
         trs = fleet(n, secs)
         all_traces[n] = trs
-        m = FleetMatcher(net, keep_matched=True, **({} if a.kernel is None else {"kernel": a.kernel}))
+        m = FleetMatcher(net, keep_matched=True, **a.match_kw)
         T = max(len(x[1]) for x in trs)
         ids = np.array([f"bus{i}" for i in range(n)])
         # per second: the fixes of all buses that have one

@@ -6,7 +6,9 @@ Per fix: candidates = road positions within ``radius`` (cKDTree, :mod:`candidate
 the bounded shortest-path table (:mod:`graph`): along the same section when moving forward (or
 back by less than ``back_tol_m``, GPS jitter), via the junction graph otherwise, a mid-block U-turn
 onto the twin section costs ``uturn_penalty_m`` extra. The Viterbi decision for a fix is emitted
-``lag`` fixes later (backtracking from the newest best state).
+``lag`` fixes later (backtracking from the newest best state) — or as soon as the paths of every
+candidate within ``converge_margin`` nats of the best have merged at it (the on-line Viterbi's
+convergence point, `_decide_converged`): on a plain road that is one fix behind the newest.
 
 Robustness. A fix with no road within ``radius`` or implying a speed above ``vmax`` is an outlier
 (skipped; after ``max_outliers`` in a row the run restarts at the next fix). A time gap above
@@ -75,6 +77,8 @@ class MatchConfig:
     hold_decide_margin: float = 6.0  # … if its best candidate leads every one elsewhere by this many nats
     hold_twin_margin: float = 3.0   # … and the other direction of its road by this many
     hold_same_place_m: float = 20.0  # … elsewhere = farther than this along the road (a section end = the next one's start)
+    converge_margin: float = 10.0   # decide a step before its lag once every candidate within this many nats of the best descends from one candidate there; 0 = the fixed lag alone
+    converge_min_lag: int = 1       # … at least this many steps behind the newest (≥ 1: the newest may still absorb a standstill)
     max_outliers: int = 4
     graph_radius_m: float = 1000.0
     kernel: str = "numba"           # "numba": compiled kernels (kernels.py); "numpy": the reference path, same results
@@ -607,17 +611,64 @@ class FleetMatcher:
     def _decide(self, b: np.ndarray) -> list[Crossing]:
         """Fixed-lag decisions: for each bus with more than ``lag`` steps, backtrack ``lag`` steps
         from its newest best state and hand the state reached to the crossing tracker (unless that
-        step was decided early, at a standstill)."""
+        step was decided early, at a standstill, or by convergence)."""
         st, lag, H = self.state, self.cfg.lag, self.H
+        out = self._decide_converged(b) if self.cfg.converge_margin > 0 else []
         bd = b[st.nstep[b] > lag]
         bd = bd[st.nstep[bd] - 1 - lag >= st.ndec[bd]]
         if not len(bd):
-            return []
+            return out
         j = np.argmax(st.score[bd], axis=1)
         for k in range(lag):
             p = (st.nstep[bd] - 1 - k) % H
             j = st.r_bp[bd, p, j]
-        return self._emit(bd, (st.nstep[bd] - 1 - lag) % H, j)
+        return out + self._emit(bd, (st.nstep[bd] - 1 - lag) % H, j)
+
+    def _decide_converged(self, b: np.ndarray) -> list[Crossing]:
+        """Decide what no plausible future can change (the on-line Viterbi's convergence point,
+        Šrámek et al. 2007): the best path of any later step runs through a candidate of the
+        newest step, so where the paths of all candidates still in play — within
+        ``converge_margin`` nats of the best — have merged, the steps up to there are decided now
+        instead of ``lag`` fixes later. Exact with an infinite margin; with a finite one it
+        assumes, as the fixed lag and the standstill rule do, that a candidate that far behind does
+        not win. At least ``converge_min_lag`` steps behind the newest, which may still absorb a
+        standstill (its last fix is handed on with it)."""
+        cfg, st, H = self.cfg, self.state, self.H
+        n, first = st.nstep[b], st.ndec[b]
+        last = n - 1 - max(1, cfg.converge_min_lag)  # the newest step that may be decided
+        go = last >= first
+        if not go.any():
+            return []
+        b, n, first, last = b[go], n[go], first[go], last[go]
+        plaus = st.score[b] > -cfg.converge_margin  # (B, C) the candidates in play; the best scores 0
+        j = np.tile(np.arange(self.C), (len(b), 1))  # every column's path, backtracked step by step
+        jb = np.argmax(st.score[b], axis=1)          # … and the best path's, the one decided
+        npend = int((n - first).max())
+        cols = np.zeros((len(b), npend), np.int64)   # cols[:, k]: the best path's column at step n-1-k
+        upto = np.full(len(b), -1, np.int64)          # newest step where every plausible path agrees
+        big = np.iinfo(np.int64).max
+        for k in range(npend):
+            step = n - 1 - k
+            live = step >= first
+            cols[live, k] = jb[live]
+            agree = (np.where(plaus, j, -1).max(axis=1) == np.where(plaus, j, big).min(axis=1))
+            upto = np.where(live & (step <= last) & agree & (upto < 0), step, upto)
+            back = live & (step > first)
+            if not back.any():
+                break
+            bpk = st.r_bp[b, step % H]
+            j = np.where(back[:, None], np.take_along_axis(bpk, np.maximum(j, 0), 1), j)
+            jb = np.where(back, bpk[np.arange(len(b)), jb], jb)
+        d = upto >= first
+        if not d.any():
+            return []
+        b, n, first, upto, cols = b[d], n[d], first[d], upto[d], cols[d]
+        out: list[Crossing] = []
+        for i in range(int((upto - first).max()) + 1):  # forward, one round per step
+            step = first + i
+            m = step <= upto
+            out += self._emit(b[m], step[m] % H, cols[m, (n - 1 - step)[m]])
+        return out
 
     def _emit(self, b: np.ndarray, p: np.ndarray, j: np.ndarray, tail: bool = True) -> list[Crossing]:
         """Hand decided states (bus slots, ring positions, candidate columns) to the crossing tracker.

@@ -107,7 +107,8 @@ def route_path(network, route, segment_length: float | None = None, step_m: floa
         raise ValueError(f"route {rid}: no part of it lies on the network")
     m = FleetMatcher(network, route_aware=False, segment_length=segment_length, keep_matched=True,
                      sigma_m=4.0, beta_m=3.0, lag=8, stand_window=0, max_gap_s=3.0, back_tol_m=5.0,
-                     vmax_mps=step_m * 8, uturn_penalty_m=200.0, max_outliers=2, max_cand=12)
+                     vmax_mps=step_m * 8, uturn_penalty_m=200.0, max_outliers=2, max_cand=12,
+                     converge_margin=0.0)  # offline: nothing to gain from deciding early
     ll2 = network.to_lonlat(pts[:, 0], pts[:, 1])
     m.push(["r"] * len(pts), t, ll2[:, 1], ll2[:, 0])
     m.flush()

@@ -252,19 +252,21 @@ def _push_one_by_one(m, bus, tr):
 def test_stop_just_after_a_segment_end_is_decided_in_seconds():
     """Stops of 40 s just past segment ends: every pass comes out within a few seconds of its
     exit (the stop is decided after hold_decide_s), not after the dwell as with a lag counted in
-    fixes only (hold_decide_s = 0) — and they are the same passes with the same times."""
+    fixes only (hold_decide_s = 0, converge_margin = 0) — and they are the same passes with the
+    same times, with or without the decisions by convergence."""
     net, rp = singapore(), path("73-1")
     free = make_trace(net, rp, sigma_m=5.0, seed=11)
     bounds = [float(np.interp(t_exit, free.t_s, free.true_s)) for _, _, t_exit in free.crossings[3:12:3]]
     tr = make_trace(net, rp, sigma_m=5.0, stops=tuple((b + 15.0, 40.0) for b in bounds), seed=12)
     res = {}
-    for hold in (3.0, 0.0):
-        got = _push_one_by_one(FleetMatcher(net, hold_decide_s=hold), "b", tr)
+    for hold, conv in ((3.0, 10.0), (3.0, 0.0), (0.0, 0.0)):
+        got = _push_one_by_one(FleetMatcher(net, hold_decide_s=hold, converge_margin=conv), "b", tr)
         delay = [at - c.t_exit_s for c, at in got[:-3]]  # (the last ones come out at the end of the trace)
-        res[hold] = (max(delay), [(c.segment_id, c.t_enter_s, c.t_exit_s, c.complete) for c, _ in got])
-    assert res[3.0][0] <= 8.0, res[3.0][0]
-    assert res[0.0][0] >= 40.0, res[0.0][0]  # counted in fixes, the lag waits for the bus to move on
-    assert sorted(res[3.0][1]) == sorted(res[0.0][1]) and len(res[3.0][1]) >= 15  # the same passes, only sooner
+        res[hold, conv] = (max(delay), sorted((c.segment_id, c.t_enter_s, c.t_exit_s, c.complete) for c, _ in got))
+    for rule in ((3.0, 10.0), (3.0, 0.0)):
+        assert res[rule][0] <= 8.0, (rule, res[rule][0])
+        assert res[rule][1] == res[0.0, 0.0][1] and len(res[rule][1]) >= 15  # the same passes, only sooner
+    assert res[0.0, 0.0][0] >= 40.0, res[0.0, 0.0][0]  # counted in fixes, the lag waits for the bus to move on
 
 
 def test_flush_all_equals_bus_by_bus():
@@ -305,8 +307,8 @@ def test_stops_just_past_forks_give_the_same_passes_sooner():
     on is decided after hold_decide_s (`_decide_fork`: the steps before the paths part; the
     boundary at the node where the bus crossed it as it stopped): fewer passes come out more than
     10 s after their exit, and they are the same passes with the same times as when the matcher
-    waits for each bus to move on (hold_decide_s = 0). Fixes with speed and hdop, as the pipeline
-    stage pushes them."""
+    waits for each bus to move on (hold_decide_s = 0, converge_margin = 0). Fixes with speed and
+    hdop, as the pipeline stage pushes them."""
     net = singapore()
     seg = net.segments()
     res = {}
@@ -318,7 +320,7 @@ def test_stops_just_past_forks_give_the_same_passes_sooner():
                 stops = tuple((s, 40.0) for s in _fork_stops(rp, seg, past))
                 assert len(stops) >= 3
                 tr = make_trace(net, rp, sigma_m=5.0, stops=stops, seed=21)
-                m = FleetMatcher(net, hold_decide_s=hold)
+                m = FleetMatcher(net, hold_decide_s=hold, converge_margin=10.0 if hold else 0.0)
                 bus = f"{rid}/{past}"
                 for k in range(len(tr.t_s)):
                     got += [(c, float(tr.t_s[k])) for c in m.push(bus, tr.t_s[k], tr.lat[k], tr.lon[k],
@@ -327,3 +329,49 @@ def test_stops_just_past_forks_give_the_same_passes_sooner():
         res[hold] = (late, sorted((c.bus_id, c.segment_id, c.t_enter_s, c.t_exit_s, c.complete) for c, _ in got))
     assert res[0.0][0] >= 40 and res[3.0][0] <= 0.75 * res[0.0][0], (res[3.0][0], res[0.0][0])
     assert res[3.0][1] == res[0.0][1] and len(res[3.0][1]) >= 200  # the same passes, only sooner
+
+
+def test_converged_decisions_are_the_fixed_lags_sooner():
+    """Where the paths of every candidate within converge_margin nats of the best have merged,
+    the steps up to there are decided at once instead of `lag` fixes later (`_decide_converged`):
+    the same passes with the same times as the fixed lag alone (converge_margin = 0), emitted
+    sooner. Noisy traces with stops, fixes with speed and hdop, as the pipeline stage pushes them."""
+    net, seg = singapore(), singapore().segments()
+    res = {}
+    for margin in (10.0, 0.0):
+        got = []
+        for rid in ("73-1", "315-1", "317-1"):
+            rp = path(rid)
+            tr = make_trace(net, rp, sigma_m=6.0, stops=tuple((s, 20.0) for s in _fork_stops(rp, seg, 9.0)), seed=5)
+            m = FleetMatcher(net, converge_margin=margin)
+            for k in range(len(tr.t_s)):
+                got += [(c, float(tr.t_s[k])) for c in m.push(rid, tr.t_s[k], tr.lat[k], tr.lon[k],
+                                                              speed=tr.speed[k], hdop=0.9)]
+        delay = np.array([at - c.t_exit_s for c, at in got])
+        res[margin] = (float(np.median(delay)), sorted((c.bus_id, c.segment_id, c.t_enter_s, c.t_exit_s, c.complete)
+                                                       for c, _ in got))
+    assert res[10.0][1] == res[0.0][1] and len(res[0.0][1]) >= 100  # the same passes, bit for bit …
+    assert res[10.0][0] <= res[0.0][0] - 2.0, (res[10.0][0], res[0.0][0])  # … sooner (lag 4 fixes → 1)
+
+
+def test_convergence_over_every_candidate_is_the_offline_viterbi():
+    """With an infinite margin the early decision is exact (Šrámek et al. 2007): every later best
+    path runs through a candidate of the newest step, so once all their paths have merged the
+    merged part can never change. Decided positions then equal those of the whole trace's Viterbi
+    (a lag longer than the trace), position by position; a small finite margin does not."""
+    net, rp = singapore(), path("315-1")
+    tr = make_trace(net, rp, sigma_m=15.0, seed=8)  # noisy: the short lag gets some positions wrong
+
+    def decided(**kw):
+        m = FleetMatcher(net, hold_decide_s=0.0, keep_matched=True, **kw)
+        for k in range(len(tr.t_s)):
+            m.push("b", tr.t_s[k], tr.lat[k], tr.lon[k])
+        m.flush()
+        d = m.pop_matched()
+        return list(zip(d.t_s.tolist(), d.section.tolist(), d.offset_m.tolist()))
+
+    offline = decided(lag=len(tr.t_s) + 1, converge_margin=0.0)
+    exact = decided(lag=60, converge_margin=np.inf)
+    loose = decided(lag=60, converge_margin=1.0)
+    assert len(offline) >= 120 and exact == offline
+    assert loose != offline  # (the comparison can tell them apart)
