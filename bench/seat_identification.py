@@ -1,0 +1,151 @@
+"""Can a bus's seat be identified from its own seat signal? A feasibility measurement (issues 14, 15).
+
+docs/estimators.md: a light seat (m_p −5 %) reads the reconstruction ≈ +5 % high, and above ≈ 4 Hz
+its effect is a flat gain — the fleet gain absorbs it and an anchor bus passes it on to its group.
+What tells the seat from the sensor is the shape of |H| around the seat's resonance (1.9 Hz): −4.5 %
+at 1.5 Hz, +8 % at 2.5 Hz. A road's spectrum is smooth in *spatial* frequency, and passes at mixed
+speeds move it past that shape at a fixed *temporal* frequency. So, per bus:
+
+1. each pass's seat acceleration → log Welch spectrum on fixed bins in 0.6–8 Hz, minus the tyre
+   patch's spatial average (log sinc², known from the speed);
+2. the mean over the bus's passes, minus a quadratic in log f (what a smooth road spectrum and a
+   sensor gain can contribute), against the same projection of log|H(f)|² of the estimator's
+   quarter-bus with m_p scaled by s, on a grid of s: ŝ = the best fit.
+
+The buses are the realistic simulator's half-buses (`edge/sim/halfbus.py`: pitch, two axles, the
+seat 1 m ahead of the rear axle — not the model the fit uses), on ISO 8608 class B–C profiles with
+waviness uniform 1.8–3.0, speeds uniform 15–60 km/h, 0.02 m/s² sensor noise. Reported per bus:
+its true m_p scale, ŝ from n passes, and what ŝ buys: the reconstruction's median IRI error on the
+bus's 100 m segments with the nominal quarter-bus and with m_p × ŝ (the golden car on the true
+profile as truth).
+
+Run: ``PYTHONPATH=. .venv/bin/python bench/seat_identification.py [--passes 200] [--buses 6]``.
+"""
+
+from __future__ import annotations
+
+import argparse
+from dataclasses import replace
+
+import numpy as np
+from scipy import signal
+
+from busride.edge.sim.halfbus import HalfBusBank, HalfBusParams, draw_bus, envelope
+from busride.pipeline.science.iri import bin_means, rectified_slope
+from busride.pipeline.science.iso8608 import generate_profile
+from busride.pipeline.science.quarter_bus import QuarterBusParams, transfer_function
+from busride.pipeline.science.reconstruction import ReconstructionError, reconstruct_iri
+
+DX = 0.05
+FS = 750.0
+NOISE = 0.02
+LENGTH = 320.0
+SEG = (150.0, 250.0)
+FS_SPEC = 25.0                      # the spectrum's rate after decimation (band ≤ 8 Hz)
+NPERSEG = 128                       # 5.1 s segments: Δf ≈ 0.2 Hz
+F_LO, F_HI = 0.6, 8.0
+SEAT_AHEAD_M, WHEELBASE_M = 1.0, 5.9  # the bus type's geometry, as the pipeline's estimator takes it
+SCALES = np.round(np.arange(0.85, 1.1501, 0.005), 3)
+
+
+def golden_iri(elev: np.ndarray, a: float, b: float) -> float:
+    rs, pos = rectified_slope(elev, DX)
+    m, _ = bin_means(rs, pos, np.array([a, b]))
+    return float(1000.0 * m[0])
+
+
+def one_pass(bus: HalfBusParams, rng: np.random.Generator) -> tuple[np.ndarray, np.ndarray, float, float]:
+    """(seat acceleration, positions, speed m/s, true IRI of the segment) of one pass at constant speed."""
+    speed = rng.uniform(15.0, 60.0) / 3.6
+    elev = generate_profile(LENGTH, DX, "BC"[int(rng.integers(0, 2))], waviness=rng.uniform(1.8, 3.0), seed=rng)
+    x = speed * np.arange(int((LENGTH - 10.0) / speed * FS)) / FS
+    zf = envelope(elev, DX, bus.tyre_base_m, x + bus.wheelbase_m)
+    zr = envelope(elev, DX, bus.tyre_base_m, x)
+    acc = HalfBusBank(FS, [bus]).process(zf[None], zr[None])[0] + rng.normal(0.0, NOISE, x.size)
+    return acc, x, speed, golden_iri(elev, *SEG)
+
+
+def log_spectrum(acc: np.ndarray, speed: float) -> tuple[np.ndarray, np.ndarray]:
+    """(f, log PSD − the known spatial factors: the tyre patch's sinc² and the seat's mix of the two
+    axles' roads) on the fixed band bins, from the run-in's end on."""
+    a = signal.decimate(acc[int(5.0 * FS):], int(FS / FS_SPEC), ftype="fir", zero_phase=True)
+    f, p = signal.welch(a, FS_SPEC, nperseg=NPERSEG)
+    band = (f >= F_LO) & (f <= F_HI)
+    f, p = f[band], p[band]
+    n = f / speed
+    tyre = np.sinc(0.304 * n) ** 2
+    a = SEAT_AHEAD_M / WHEELBASE_M  # the seat's body point mixes the front axle's road, L ahead (spatial)
+    mix = np.abs(1 - a + a * np.exp(2j * np.pi * n * WHEELBASE_M)) ** 2
+    return f, np.log(p) - np.log(tyre) - np.log(mix)
+
+
+def projector(f: np.ndarray) -> np.ndarray:
+    """The residual projector after a least-squares quadratic in log f."""
+    lf = np.log(f)
+    basis = np.stack([np.ones_like(lf), lf, lf ** 2], axis=1)
+    q, _ = np.linalg.qr(basis)
+    return np.eye(len(f)) - q @ q.T
+
+
+def identify(mean_log: np.ndarray, f: np.ndarray) -> tuple[float, np.ndarray]:
+    """ŝ (m_p scale) and the cost per grid scale."""
+    P = projector(f)
+    r = P @ mean_log
+    nominal = QuarterBusParams.paper()
+    cost = np.array([np.sum((r - P @ np.log(np.abs(transfer_function(replace(nominal, m_p=nominal.m_p * s), f)) ** 2)) ** 2)
+                     for s in SCALES])
+    return float(SCALES[int(np.argmin(cost))]), cost
+
+
+def iri_error(acc: np.ndarray, x: np.ndarray, speed: float, true: float, params: QuarterBusParams) -> float:
+    sel = (x >= SEG[0] - 30) & (x <= SEG[1] + 20)
+    try:
+        r = reconstruct_iri(acc[sel], FS, speed, SEG[0], SEG[1], params, x0_m=float(x[sel][0]), noise_m_s2=NOISE,
+                            seat_ahead_m=SEAT_AHEAD_M, wheelbase_m=WHEELBASE_M)
+    except ReconstructionError:
+        return float("nan")
+    return r.iri_m_per_km / true - 1.0
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    ap.add_argument("--passes", type=int, default=200, help="passes per bus (default 200)")
+    ap.add_argument("--buses", type=int, default=6, help="buses drawn ±5 %% in every parameter (default 6)")
+    ap.add_argument("--seed", type=int, default=3)
+    a = ap.parse_args()
+    nominal_h = HalfBusParams()
+    buses = [("nominal", nominal_h), ("m_p×0.95", replace(nominal_h, m_p=nominal_h.m_p * 0.95)),
+             ("m_p×1.05", replace(nominal_h, m_p=nominal_h.m_p * 1.05))]
+    buses += [(f"drawn {i}", draw_bus(a.seed, i, 0.05)) for i in range(a.buses)]
+    q0 = QuarterBusParams.paper()
+    print(f"{a.passes} passes per bus; ŝ from the first 50 / 100 / all; IRI error median (nominal → m_p × ŝ)")
+    drawn: list[tuple[float, float, float, float]] = []  # (true m_p scale, ŝ, median error before, after)
+    for name, bus in buses:
+        rng = np.random.default_rng([a.seed, hash(name) % 10_000])
+        spectra, errs = [], []
+        f = None
+        for _ in range(a.passes):
+            acc, x, v, true = one_pass(bus, rng)
+            f, ls = log_spectrum(acc, v)
+            spectra.append(ls)
+            errs.append((acc, x, v, true))
+        S = np.array(spectra)
+        est = [identify(S[:k].mean(axis=0), f)[0] for k in (50, 100, a.passes) if k <= a.passes]
+        s_hat = est[-1]
+        e0 = np.array([iri_error(*e, q0) for e in errs[:60]])
+        e1 = np.array([iri_error(*e, replace(q0, m_p=q0.m_p * s_hat)) for e in errs[:60]])
+        print(f"  {name:10s} m_p scale {bus.m_p / nominal_h.m_p:.3f} (k_p {bus.k_p / nominal_h.k_p:.3f}, "
+              f"c_p {bus.c_p / nominal_h.c_p:.3f})  ŝ {' / '.join(f'{s:.3f}' for s in est)}   "
+              f"IRI error median {np.nanmedian(e0):+.1%} → {np.nanmedian(e1):+.1%}")
+        if name.startswith("drawn"):
+            drawn.append((bus.m_p / nominal_h.m_p, s_hat, float(np.nanmedian(e0)), float(np.nanmedian(e1))))
+    if len(drawn) >= 2:
+        d = np.array(drawn)
+        print(f"drawn buses ({len(d)}): corr(true m_p scale, ŝ) {np.corrcoef(d[:, 0], d[:, 1])[0, 1]:.2f}; "
+              f"per-bus median error: mean {d[:, 2].mean():+.1%} → {d[:, 3].mean():+.1%}, "
+              f"sd between buses {d[:, 2].std(ddof=1):.1%} → {d[:, 3].std(ddof=1):.1%}, "
+              f"worst |·| {np.abs(d[:, 2]).max():.1%} → {np.abs(d[:, 3]).max():.1%}")
+
+
+if __name__ == "__main__":
+    main()
