@@ -134,9 +134,14 @@ def main() -> None:
         s_hat = est[-1]
         e0 = np.array([iri_error(*e, q0) for e in errs[:60]])
         e1 = np.array([iri_error(*e, replace(q0, m_p=q0.m_p * s_hat)) for e in errs[:60]])
+        # what a pass that kept only its nominal IRI and one sensitivity (a second reconstruction at
+        # m_p × 0.95) gives, linear in ln s: the pipeline's design (docs/estimators.md)
+        e95 = np.array([iri_error(*e, replace(q0, m_p=q0.m_p * 0.95)) for e in errs[:60]])
+        e_lin = (1 + e0) + (np.log(s_hat) / np.log(0.95)) * (e95 - e0) - 1
         print(f"  {name:10s} m_p scale {bus.m_p / nominal_h.m_p:.3f} (k_p {bus.k_p / nominal_h.k_p:.3f}, "
               f"c_p {bus.c_p / nominal_h.c_p:.3f})  ŝ {' / '.join(f'{s:.3f}' for s in est)}   "
-              f"IRI error median {np.nanmedian(e0):+.1%} → {np.nanmedian(e1):+.1%}")
+              f"IRI error median {np.nanmedian(e0):+.1%} → {np.nanmedian(e1):+.1%} (linear: {np.nanmedian(e_lin):+.1%}, "
+              f"per pass within {np.nanpercentile(np.abs(e_lin - e1), 90):.2%} at p90)")
         if name.startswith("drawn"):
             drawn.append((bus.m_p / nominal_h.m_p, s_hat, float(np.nanmedian(e0)), float(np.nanmedian(e1))))
     if len(drawn) >= 2:
