@@ -19,6 +19,10 @@ its true m_p scale, ŝ from n passes, and what ŝ buys: the reconstruction's med
 bus's 100 m segments with the nominal quarter-bus and with m_p × ŝ (the golden car on the true
 profile as truth).
 
+``--route-roads N``: each bus drives the same N roads over and over (a route); ``--wander F``: the speed
+wanders ±F within each pass (a 60 m period). docs/estimators.md has the figures and what happened
+when the pipeline did this on the realistic demo (not kept).
+
 Run: ``PYTHONPATH=. .venv/bin/python bench/seat_identification.py [--passes 200] [--buses 6]``.
 """
 
@@ -54,11 +58,19 @@ def golden_iri(elev: np.ndarray, a: float, b: float) -> float:
     return float(1000.0 * m[0])
 
 
-def one_pass(bus: HalfBusParams, rng: np.random.Generator) -> tuple[np.ndarray, np.ndarray, float, float]:
-    """(seat acceleration, positions, speed m/s, true IRI of the segment) of one pass at constant speed."""
+def road(rng: np.random.Generator) -> np.ndarray:
+    return generate_profile(LENGTH, DX, "BC"[int(rng.integers(0, 2))], waviness=rng.uniform(1.8, 3.0), seed=rng)
+
+
+def one_pass(bus: HalfBusParams, rng: np.random.Generator, elev: np.ndarray | None = None, wander: float = 0.0
+             ) -> tuple[np.ndarray, np.ndarray, float, float]:
+    """(seat acceleration, positions, mean speed m/s, true IRI of the segment) of one pass, on
+    ``elev`` or a new road, at a constant speed or one wandering ±``wander`` (a 60 m period)."""
     speed = rng.uniform(15.0, 60.0) / 3.6
-    elev = generate_profile(LENGTH, DX, "BC"[int(rng.integers(0, 2))], waviness=rng.uniform(1.8, 3.0), seed=rng)
-    x = speed * np.arange(int((LENGTH - 10.0) / speed * FS)) / FS
+    elev = road(rng) if elev is None else elev
+    t = np.arange(int((LENGTH - 10.0) / (speed * (1 + wander)) * FS)) / FS
+    v = speed * (1 + wander * np.sin(2 * np.pi * t * speed / 60.0 + rng.uniform(0, 2 * np.pi)))
+    x = np.concatenate([[0.0], np.cumsum(0.5 * (v[1:] + v[:-1]) / FS)])
     zf = envelope(elev, DX, bus.tyre_base_m, x + bus.wheelbase_m)
     zr = envelope(elev, DX, bus.tyre_base_m, x)
     acc = HalfBusBank(FS, [bus]).process(zf[None], zr[None])[0] + rng.normal(0.0, NOISE, x.size)
@@ -99,8 +111,9 @@ def identify(mean_log: np.ndarray, f: np.ndarray) -> tuple[float, np.ndarray]:
 
 def iri_error(acc: np.ndarray, x: np.ndarray, speed: float, true: float, params: QuarterBusParams) -> float:
     sel = (x >= SEG[0] - 30) & (x <= SEG[1] + 20)
+    v = np.maximum(np.gradient(x[sel]) * FS, 0.3)
     try:
-        r = reconstruct_iri(acc[sel], FS, speed, SEG[0], SEG[1], params, x0_m=float(x[sel][0]), noise_m_s2=NOISE,
+        r = reconstruct_iri(acc[sel], FS, v, SEG[0], SEG[1], params, x0_m=float(x[sel][0]), noise_m_s2=NOISE,
                             seat_ahead_m=SEAT_AHEAD_M, wheelbase_m=WHEELBASE_M)
     except ReconstructionError:
         return float("nan")
@@ -112,6 +125,10 @@ def main() -> None:
     ap.add_argument("--passes", type=int, default=200, help="passes per bus (default 200)")
     ap.add_argument("--buses", type=int, default=6, help="buses drawn ±5 %% in every parameter (default 6)")
     ap.add_argument("--seed", type=int, default=3)
+    ap.add_argument("--wander", type=float, default=0.0, metavar="F",
+                    help="speed within a pass wandering ±F (a 60 m period; default 0: constant)")
+    ap.add_argument("--route-roads", type=int, default=0, metavar="N",
+                    help="each bus drives the same N roads over and over (a route) instead of a new road every pass")
     a = ap.parse_args()
     nominal_h = HalfBusParams()
     buses = [("nominal", nominal_h), ("m_p×0.95", replace(nominal_h, m_p=nominal_h.m_p * 0.95)),
@@ -124,8 +141,9 @@ def main() -> None:
         rng = np.random.default_rng([a.seed, hash(name) % 10_000])
         spectra, errs = [], []
         f = None
-        for _ in range(a.passes):
-            acc, x, v, true = one_pass(bus, rng)
+        route = [road(rng) for _ in range(a.route_roads)]
+        for i in range(a.passes):
+            acc, x, v, true = one_pass(bus, rng, route[i % len(route)] if route else None, a.wander)
             f, ls = log_spectrum(acc, v)
             spectra.append(ls)
             errs.append((acc, x, v, true))
