@@ -20,7 +20,8 @@ bus's 100 m segments with the nominal quarter-bus and with m_p × ŝ (the golden
 profile as truth).
 
 ``--route-roads N``: each bus drives the same N roads over and over (a route); ``--wander F``: the speed
-wanders ±F within each pass (a 60 m period). docs/estimators.md has the figures and what happened
+wanders ±F within each pass (a 60 m period); ``--record pass``: the spectrum from only the 150 m the
+pipeline keeps of a pass (30 m before to 20 m past the segment) instead of the whole run. docs/estimators.md has the figures and what happened
 when the pipeline did this on the realistic demo (not kept).
 
 Run: ``PYTHONPATH=. .venv/bin/python bench/seat_identification.py [--passes 200] [--buses 6]``.
@@ -77,10 +78,10 @@ def one_pass(bus: HalfBusParams, rng: np.random.Generator, elev: np.ndarray | No
     return acc, x, speed, golden_iri(elev, *SEG)
 
 
-def log_spectrum(acc: np.ndarray, speed: float) -> tuple[np.ndarray, np.ndarray]:
+def log_spectrum(acc: np.ndarray, speed: float, skip_s: float = 5.0) -> tuple[np.ndarray, np.ndarray]:
     """(f, log PSD − the known spatial factors: the tyre patch's sinc² and the seat's mix of the two
     axles' roads) on the fixed band bins, from the run-in's end on."""
-    a = signal.decimate(acc[int(5.0 * FS):], int(FS / FS_SPEC), ftype="fir", zero_phase=True)
+    a = signal.decimate(acc[int(skip_s * FS):], int(FS / FS_SPEC), ftype="fir", zero_phase=True)
     f, p = signal.welch(a, FS_SPEC, nperseg=NPERSEG)
     band = (f >= F_LO) & (f <= F_HI)
     f, p = f[band], p[band]
@@ -125,6 +126,9 @@ def main() -> None:
     ap.add_argument("--passes", type=int, default=200, help="passes per bus (default 200)")
     ap.add_argument("--buses", type=int, default=6, help="buses drawn ±5 %% in every parameter (default 6)")
     ap.add_argument("--seed", type=int, default=3)
+    ap.add_argument("--record", choices=("profile", "pass"), default="profile",
+                    help="the spectrum from the whole 310 m run (default) or only the pass record the pipeline keeps "
+                         "(30 m before to 20 m past the 100 m segment)")
     ap.add_argument("--wander", type=float, default=0.0, metavar="F",
                     help="speed within a pass wandering ±F (a 60 m period; default 0: constant)")
     ap.add_argument("--route-roads", type=int, default=0, metavar="N",
@@ -144,7 +148,11 @@ def main() -> None:
         route = [road(rng) for _ in range(a.route_roads)]
         for i in range(a.passes):
             acc, x, v, true = one_pass(bus, rng, route[i % len(route)] if route else None, a.wander)
-            f, ls = log_spectrum(acc, v)
+            if a.record == "pass":  # only what the pipeline's pass record holds: 30 m before to 20 m past the segment
+                sel = (x >= SEG[0] - 30) & (x <= SEG[1] + 20)
+                f, ls = log_spectrum(acc[sel], v, skip_s=0.0)
+            else:
+                f, ls = log_spectrum(acc, v)
             spectra.append(ls)
             errs.append((acc, x, v, true))
         S = np.array(spectra)
