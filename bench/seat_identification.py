@@ -35,28 +35,18 @@ from dataclasses import replace
 import numpy as np
 from scipy import signal
 
-from busride.edge.sim.halfbus import HalfBusBank, HalfBusParams, draw_bus, envelope
-from busride.pipeline.science.iri import bin_means, rectified_slope
+from recon_mismatch import DX, FS, LENGTH, NOISE, SEG, golden_iri, half_seat  # bench/: the same profiles, bus and truth
+
+from busride.edge.sim.halfbus import HalfBusParams, draw_bus
 from busride.pipeline.science.iso8608 import generate_profile
 from busride.pipeline.science.quarter_bus import QuarterBusParams, transfer_function
 from busride.pipeline.science.reconstruction import ReconstructionError, reconstruct_iri
 
-DX = 0.05
-FS = 750.0
-NOISE = 0.02
-LENGTH = 320.0
-SEG = (150.0, 250.0)
 FS_SPEC = 25.0                      # the spectrum's rate after decimation (band ≤ 8 Hz)
 NPERSEG = 128                       # 5.1 s segments: Δf ≈ 0.2 Hz
 F_LO, F_HI = 0.6, 8.0
 SEAT_AHEAD_M, WHEELBASE_M = 1.0, 5.9  # the bus type's geometry, as the pipeline's estimator takes it
 SCALES = np.round(np.arange(0.85, 1.1501, 0.005), 3)
-
-
-def golden_iri(elev: np.ndarray, a: float, b: float) -> float:
-    rs, pos = rectified_slope(elev, DX)
-    m, _ = bin_means(rs, pos, np.array([a, b]))
-    return float(1000.0 * m[0])
 
 
 def road(rng: np.random.Generator) -> np.ndarray:
@@ -72,9 +62,7 @@ def one_pass(bus: HalfBusParams, rng: np.random.Generator, elev: np.ndarray | No
     t = np.arange(int((LENGTH - 10.0) / (speed * (1 + wander)) * FS)) / FS
     v = speed * (1 + wander * np.sin(2 * np.pi * t * speed / 60.0 + rng.uniform(0, 2 * np.pi)))
     x = np.concatenate([[0.0], np.cumsum(0.5 * (v[1:] + v[:-1]) / FS)])
-    zf = envelope(elev, DX, bus.tyre_base_m, x + bus.wheelbase_m)
-    zr = envelope(elev, DX, bus.tyre_base_m, x)
-    acc = HalfBusBank(FS, [bus]).process(zf[None], zr[None])[0] + rng.normal(0.0, NOISE, x.size)
+    acc = half_seat(elev, x, bus) + rng.normal(0.0, NOISE, x.size)
     return acc, x, speed, golden_iri(elev, *SEG)
 
 
@@ -141,8 +129,8 @@ def main() -> None:
     q0 = QuarterBusParams.paper()
     print(f"{a.passes} passes per bus; ŝ from the first 50 / 100 / all; IRI error median (nominal → m_p × ŝ)")
     drawn: list[tuple[float, float, float, float]] = []  # (true m_p scale, ŝ, median error before, after)
-    for name, bus in buses:
-        rng = np.random.default_rng([a.seed, hash(name) % 10_000])
+    for k, (name, bus) in enumerate(buses):
+        rng = np.random.default_rng([a.seed, k])   # (not hash(name): string hashes change from run to run)
         spectra, errs = [], []
         f = None
         route = [road(rng) for _ in range(a.route_roads)]
