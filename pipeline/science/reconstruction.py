@@ -55,7 +55,7 @@ from typing import TYPE_CHECKING
 
 import numpy as np
 from numpy.typing import ArrayLike
-from scipy.signal.windows import hann, tukey
+from scipy.signal.windows import hann
 
 from busride.core.errors import UserError
 from busride.pipeline.science.iri import BASE_M, SPEED_MPS, golden_car_matrices, rectified_slope
@@ -151,6 +151,23 @@ def _log_taper(f: np.ndarray, lo: float, hi: float, octaves: float) -> np.ndarra
     return out
 
 
+def _tukey(m: int, alpha: float) -> np.ndarray:
+    """`scipy.signal.windows.tukey(m, alpha)`, m ≥ 2: the same formula, bit for bit, without scipy's
+    array-API dispatch (half the cost: it was ≈ 75 µs of a reconstruction). alpha ≥ 1 is scipy's
+    Hann (a record shorter than twice the taper), alpha ≤ 0 no taper, as in scipy."""
+    if alpha >= 1.0:
+        return hann(m, sym=True)
+    w = np.ones(m)
+    if alpha <= 0:
+        return w
+    width = int(np.floor(alpha * (m - 1) / 2.0))
+    n1 = np.arange(0, width + 1)
+    w[: width + 1] = 0.5 * (1 + np.cos(np.pi * (-1 + 2.0 * n1 / alpha / (m - 1))))
+    n3 = np.arange(m - width - 1, m)
+    w[m - width - 1:] = 0.5 * (1 + np.cos(np.pi * (-2.0 / alpha + 1 + 2.0 * n3 / alpha / (m - 1))))
+    return w
+
+
 @lru_cache(maxsize=8)
 def _hann(n: int) -> np.ndarray:
     return hann(n, sym=False)
@@ -168,6 +185,21 @@ def _welch(x: np.ndarray, fs: float, nperseg: int) -> tuple[np.ndarray, np.ndarr
     p = (spec.real**2 + spec.imag**2).mean(axis=0) / (fs * float(np.sum(w * w)))
     p[1: None if nperseg % 2 else -1] *= 2.0   # one-sided: every bin but DC (and Nyquist, n even) twice
     return np.fft.rfftfreq(nperseg, 1.0 / fs), p
+
+
+def _geomspace(a: float, b: float, num: int) -> np.ndarray:
+    """`np.geomspace(a, b, num)` for 0 < a < b (its endpoints exact), without its argument handling."""
+    out = a * (b / a) ** (np.arange(num) / (num - 1))
+    out[0], out[-1] = a, b
+    return out
+
+
+def _line(x: np.ndarray, y: np.ndarray) -> tuple[float, float]:
+    """Least-squares slope and intercept of y on x (`np.polyfit(x, y, 1)`, in closed form)."""
+    xm, ym = float(x.mean()), float(y.mean())
+    dx = x - xm
+    slope = float(np.dot(dx, y - ym) / np.dot(dx, dx))
+    return slope, ym - slope * xm
 
 
 def _usable_band(acc: np.ndarray, fs: float, noise: float, f_top: float, snr: float) -> tuple[float, float]:
@@ -231,7 +263,7 @@ def reconstruct_iri(acc_m_s2: ArrayLike, fs_hz: float, speed_mps: float | ArrayL
 
     # 1–2: taper, band, time-domain inverse of the seat transfer function.
     a = acc - acc.mean()
-    window = tukey(acc.size, min(1.0, 2 * taper_m / max(x[-1] - x[0], 1e-9)))
+    window = _tukey(acc.size, min(1.0, 2 * taper_m / max(x[-1] - x[0], 1e-9)))
     a *= window
     f_lo, f_hi = _usable_band(a, fs_hz, noise_m_s2, min(F_MAX_HZ, N_MAX_CYC_M * v_mean), snr)
     f = np.fft.rfftfreq(acc.size, 1 / fs_hz)
@@ -249,10 +281,10 @@ def reconstruct_iri(acc_m_s2: ArrayLike, fs_hz: float, speed_mps: float | ArrayL
     grid = np.arange(x[0], x[-1] + 1e-9, dx_m)
     zr_x = np.interp(grid, x, zr_t)
     n = np.fft.rfftfreq(grid.size, dx_m)
-    tyre = np.sinc(params.tyre_base_m * n) * _seat_mix(n, seat_ahead_m, wheelbase_m)
-    keep = n <= N_MAX_CYC_M
+    nk = int(np.count_nonzero(n <= N_MAX_CYC_M))   # the spatial band: bins 0 … nk − 1 (n ascends)
+    tyre = np.sinc(params.tyre_base_m * n[:nk]) * _seat_mix(n[:nk], seat_ahead_m, wheelbase_m)
     spec = np.zeros(n.size, complex)
-    spec[keep] = np.fft.rfft(zr_x)[keep] / tyre[keep]
+    spec[:nk] = np.fft.rfft(zr_x)[:nk] / tyre
     spec[0] = 0.0
     elev = np.fft.irfft(spec, n=grid.size)
 
@@ -266,14 +298,15 @@ def reconstruct_iri(acc_m_s2: ArrayLike, fs_hz: float, speed_mps: float | ArrayL
 
     # 5: band correction. In-band golden-car power from the reconstruction's own slope spectrum;
     # out-of-band power from a power law fitted to it (log-binned, inside the flat part of the band).
-    nb = n[1:]
+    # (the spectrum is 0 outside the spatial band: only its bins, DC excluded, carry power)
+    nb = n[1:nk]
     w_x = np.interp(grid, x, window)
     norm = 2.0 * dx_m / max(float(np.sum(w_x**2)), 1e-300)          # one-sided PSD of the windowed record
-    slope_psd = np.abs(spec[1:]) ** 2 * (2 * np.pi * nb) ** 2 * norm
+    slope_psd = np.abs(spec[1:nk]) ** 2 * (2 * np.pi * nb) ** 2 * norm
     p_in = float(np.sum(_golden_car_gain(nb) ** 2 * slope_psd) / (grid.size * dx_m))
-    t_sp = _log_taper(nb * v_mean, f_lo, f_hi, edge_octaves) * (nb <= N_MAX_CYC_M)
+    t_sp = _log_taper(nb * v_mean, f_lo, f_hi, edge_octaves)
     fit = (t_sp >= 0.999) & (slope_psd > 0)
-    edges = np.geomspace(nb[fit].min(), nb[fit].max() * 1.0001, 13) if fit.any() else np.zeros(0)
+    edges = _geomspace(nb[fit].min(), nb[fit].max() * 1.0001, 13) if fit.any() else np.zeros(0)
     idx = np.digitize(nb[fit], edges) - 1
     counts = np.bincount(idx, minlength=edges.size)[: max(edges.size - 1, 0)]
     if np.count_nonzero(counts) < 3:
@@ -282,7 +315,7 @@ def reconstruct_iri(acc_m_s2: ArrayLike, fs_hz: float, speed_mps: float | ArrayL
     mean_p = np.bincount(idx, slope_psd[fit], minlength=edges.size)[: edges.size - 1]
     good = counts > 0
     ln, lp = log_n[good] / counts[good], np.log(mean_p[good] / counts[good])
-    law, icpt = np.polyfit(ln, lp, 1)
+    law, icpt = _line(ln, lp)
     if not LAW_RANGE[0] <= law <= LAW_RANGE[1]:
         # Not a road-like spectrum (a tone, a single defect): keep the law in the range of real
         # roads (slope PSD ∝ n^(2−w), w 1.5–3.5) and refit the level alone.

@@ -297,6 +297,31 @@ def test_the_usable_bands_spectrum_is_scipys_welch(n: int, nperseg: int, fs: flo
     assert p == pytest.approx(p_ref, rel=1e-12, abs=1e-15 * p_ref.max())
 
 
+@pytest.mark.parametrize("m, alpha", [(12_500, 0.18), (7_582, 0.7), (2, 1.0), (3, 1.0), (1_001, 1.0), (64, 0.01), (100, 0.0)])
+def test_the_record_taper_is_scipys_tukey_bit_for_bit(m: int, alpha: float):
+    """The record's taper (scipy's formula without its array-API dispatch) against
+    `scipy.signal.windows.tukey`: the same floats, so every reconstruction is unchanged."""
+    from scipy.signal.windows import tukey
+
+    from busride.pipeline.science.reconstruction import _tukey
+
+    assert np.array_equal(_tukey(m, alpha), tukey(m, alpha))
+
+
+def test_the_band_corrections_fit_helpers_are_numpys():
+    """The power-law fit's bin edges and straight line against `np.geomspace` and `np.polyfit`."""
+    from busride.pipeline.science.reconstruction import _geomspace, _line
+
+    rng = np.random.default_rng(3)
+    for _ in range(50):
+        a = float(rng.uniform(0.01, 1.0))
+        b = a * float(rng.uniform(1.5, 300.0))
+        assert _geomspace(a, b, 13) == pytest.approx(np.geomspace(a, b, 13), rel=1e-14)
+        x = np.sort(rng.uniform(-4.0, 1.0, int(rng.integers(3, 13))))
+        y = float(rng.uniform(-1.5, 0.5)) * x + float(rng.normal()) + rng.normal(0, 0.3, x.size)
+        assert _line(x, y) == pytest.approx(tuple(np.polyfit(x, y, 1)), rel=1e-10, abs=1e-12)
+
+
 def test_the_band_taper_is_one_inside_half_midway_down_each_edge_and_zero_beyond():
     from busride.pipeline.science.reconstruction import _log_taper
 
