@@ -77,6 +77,7 @@ class MatchConfig:
     hold_decide_margin: float = 6.0  # … if its best candidate leads every one elsewhere by this many nats
     hold_twin_margin: float = 3.0   # … and the other direction of its road by this many
     hold_same_place_m: float = 20.0  # … elsewhere = farther than this along the road (a section end = the next one's start)
+    hold_average_fixes: int = 4     # a standstill's position: the mean of its fixes, weighted as at most this many independent ones; 0 = its first fix alone
     converge_margin: float = 10.0   # decide a step before its lag once every candidate within this many nats of the best descends from one candidate there; 0 = the fixed lag alone
     converge_min_lag: int = 1       # … at least this many steps behind the newest (≥ 1: the newest may still absorb a standstill)
     max_outliers: int = 4
@@ -163,7 +164,7 @@ class FleetMatcher:
         self.state = MatcherState.empty(16, self.C, self.H, self.cfg.stand_window)
         self.tracker.ensure(16)
         self.stats = {"fixes": 0, "outliers": 0, "breaks": 0, "held": 0, "out_of_order": 0, "gaps": 0,
-                      "dead_ends": 0, "fork_decided": 0}
+                      "dead_ends": 0, "fork_decided": 0, "standstills_averaged": 0}
 
     # ---- state ---------------------------------------------------------------------------------
     @property
@@ -342,8 +343,9 @@ class FleetMatcher:
 
     def _hold_standstill(self, fx: _Fixes, out: list[Crossing]) -> _Fixes:
         """A standing bus makes no new HMM step: its current step absorbs the fix (held), so
-        jitter at a stop or signal cannot move it; the step's decision, made when the bus moves
-        on, covers the whole stop with one position. Returns the moving buses' fixes."""
+        jitter at a stop or signal cannot move it; the step's decision covers the whole stop with
+        one position (after ``hold_decide_s``, the mean of its fixes: `_average_standstill`).
+        Returns the moving buses' fixes."""
         st = self.state
         stand = self._standing(fx) & fx.running & (st.nstep[fx.slot] > 0)
         if not stand.any():
@@ -353,16 +355,57 @@ class FleetMatcher:
         ps = (st.nstep[bs] - 1) % self.H
         st.r_t2[bs, ps] = ts
         st.r_nh[bs, ps] += 1
+        st.r_sxy[bs, ps] += fx.xy[stand]
         st.r_held[bs, ps] = True
         st.last_t[bs] = ts
         st.last_xy[bs] = fx.xy[stand]
         if self.cfg.hold_decide_s > 0:
-            due = ((ts - st.r_t[bs, ps] >= self.cfg.hold_decide_s) & ~st.r_early[bs, ps] & ~st.r_fork[bs, ps]
+            due = ((ts - st.r_t[bs, ps] >= self.cfg.hold_decide_s) & ~st.r_early[bs, ps]
                    & (st.ndec[bs] < st.nstep[bs]))
-            decisive = self._decisive(bs[due], ps[due])
-            for s, p, d in zip(bs[due].tolist(), ps[due].tolist(), decisive.tolist()):
-                out += self._decide_standing(s) if d else self._decide_fork(s, p)
+            if self.cfg.hold_average_fixes > 0:
+                tried = st.r_fork[bs, ps]
+            else:
+                due &= ~st.r_fork[bs, ps]
+                tried = np.zeros(len(bs), bool)
+            if due.any():
+                if self.cfg.hold_average_fixes > 0:
+                    self._average_standstill(bs[due], ps[due])
+                decisive = self._decisive(bs[due], ps[due])
+                for s, p, d, tr in zip(bs[due].tolist(), ps[due].tolist(), decisive.tolist(), tried[due].tolist()):
+                    if d:
+                        out += self._decide_standing(s)
+                    elif not tr:
+                        out += self._decide_fork(s, p)
         return fx.take(~stand)
+
+    def _average_standstill(self, b: np.ndarray, p: np.ndarray) -> None:
+        """Buses ``b`` stand at their newest step (ring position ``p``): place it by the mean of the
+        fixes it absorbed instead of its first fix alone. Every candidate keeps its road section
+        and moves to the mean's projection on it; its emission's distance term becomes that of the
+        mean, weighted as min(n, ``hold_average_fixes``) fixes (a receiver's errors at a standstill
+        are correlated over seconds to minutes: n fixes are not n independent ones). A candidate
+        whose section is not among the mean's candidates drops out. Its transition from the step
+        before is kept (computed with the first fix's projection, a few metres away)."""
+        cfg, st = self.cfg, self.state
+        n = st.r_nh[b, p] + 1
+        mean = st.r_sxy[b, p] / n[:, None]
+        w = np.minimum(n, cfg.hold_average_fixes).astype(float)
+        sec, off, dist = st.r_sec[b, p], st.r_off[b, p], st.r_dist[b, p]
+        qs, qo, qd = self.index.query(mean, max(cfg.radius_m, 5 * cfg.sigma_m), max_cand=cfg.max_cand, nb=self._nb)
+        # each candidate's section among the mean's candidates (one entry per section and direction)
+        hit = (qs[:, None, :] == sec[:, :, None]) & np.isfinite(qd)[:, None, :]
+        k = np.argmax(hit, axis=2)
+        found = hit.any(axis=2) & np.isfinite(dist)
+        d2 = np.where(found, np.take_along_axis(qd, k, 1), np.inf)
+        e2 = -0.5 * w[:, None] * (d2 / st.r_sig[b, p][:, None]) ** 2
+        sc = np.where(found, st.score[b] - np.where(found, st.r_e[b, p], 0.0) + np.where(found, e2, 0.0), -np.inf)
+        mx = sc.max(axis=1, keepdims=True)
+        st.score[b] = sc - np.where(np.isfinite(mx), mx, 0.0)
+        st.r_e[b, p] = e2
+        st.r_off[b, p] = np.where(found, np.take_along_axis(qo, k, 1), off)
+        st.r_dist[b, p] = d2
+        st.r_xy[b, p] = mean
+        self.stats["standstills_averaged"] += len(b)
 
     def _decisive(self, b: np.ndarray, p: np.ndarray) -> np.ndarray:
         """Whether the held step's best candidate leads every candidate *elsewhere* by
@@ -425,8 +468,8 @@ class FleetMatcher:
         is passed on every branch. Not when the bus may stand before the node (its exit is then at
         departure), nor when the best path crosses it at a moving fix (its time needs the line fit
         over fixes not decided yet). The rest waits for the fixes after the stop, which choose the
-        branch. Tried once per held step: a held step's scores do not change while the bus stands
-        (docs/matching.md has the measurements)."""
+        branch. Tried once per held step (the decisive test is retried at every held fix, as the
+        mean of the stop's fixes moves its scores; docs/matching.md has the measurements)."""
         cfg, seg, st, H = self.cfg, self.seg, self.state, self.H
         st.r_fork[s, p] = True
         n, first = int(st.nstep[s]), int(st.ndec[s])
@@ -598,6 +641,9 @@ class FleetMatcher:
         st.r_bp[b, pos] = bp
         st.r_t[b, pos] = fx.t
         st.r_xy[b, pos] = fx.xy
+        st.r_sxy[b, pos] = fx.xy
+        st.r_sig[b, pos] = fx.sigma
+        st.r_e[b, pos] = -0.5 * (fx.dist / fx.sigma[:, None]) ** 2
         st.r_held[b, pos] = False
         st.r_t2[b, pos] = fx.t
         st.r_nh[b, pos] = 0

@@ -249,24 +249,40 @@ def _push_one_by_one(m, bus, tr):
     return out + [(c, float(tr.t_s[-1])) for c in m.flush(bus)]
 
 
+def _truth_error(c, tr) -> float:
+    """A crossing's larger end error (s) against the nearest true pass of its segment; inf for a
+    segment the bus did not pass."""
+    return min((max(abs(a - c.t_enter_s), abs(b - c.t_exit_s)) for sid, a, b in tr.crossings if sid == c.segment_id),
+               default=np.inf)
+
+
 def test_stop_just_after_a_segment_end_is_decided_in_seconds():
     """Stops of 40 s just past segment ends: every pass comes out within a few seconds of its
     exit (the stop is decided after hold_decide_s), not after the dwell as with a lag counted in
-    fixes only (hold_decide_s = 0, converge_margin = 0) — and they are the same passes with the
-    same times, with or without the decisions by convergence."""
+    fixes only (hold_decide_s = 0, converge_margin = 0). With the stop placed by its first fix
+    (hold_average_fixes = 0) they are the same passes with the same times as the late decision,
+    with or without the decisions by convergence; placed by the mean of its fixes (the default)
+    the passes' errors against the simulator's truth are no larger (sorted, one by one), and one
+    stop that its first fix put past a boundary is before it, as the truth has it (exit at
+    departure: 39.6 → 3.5 s off)."""
     net, rp = singapore(), path("73-1")
     free = make_trace(net, rp, sigma_m=5.0, seed=11)
     bounds = [float(np.interp(t_exit, free.t_s, free.true_s)) for _, _, t_exit in free.crossings[3:12:3]]
     tr = make_trace(net, rp, sigma_m=5.0, stops=tuple((b + 15.0, 40.0) for b in bounds), seed=12)
     res = {}
-    for hold, conv in ((3.0, 10.0), (3.0, 0.0), (0.0, 0.0)):
-        got = _push_one_by_one(FleetMatcher(net, hold_decide_s=hold, converge_margin=conv), "b", tr)
+    for hold, conv, avg in ((3.0, 10.0, 0), (3.0, 0.0, 0), (0.0, 0.0, 0), (3.0, 10.0, 4)):
+        got = _push_one_by_one(FleetMatcher(net, hold_decide_s=hold, converge_margin=conv, hold_average_fixes=avg), "b", tr)
         delay = [at - c.t_exit_s for c, at in got[:-3]]  # (the last ones come out at the end of the trace)
-        res[hold, conv] = (max(delay), sorted((c.segment_id, c.t_enter_s, c.t_exit_s, c.complete) for c, _ in got))
-    for rule in ((3.0, 10.0), (3.0, 0.0)):
+        res[hold, conv, avg] = (max(delay), sorted((c.segment_id, c.t_enter_s, c.t_exit_s, c.complete) for c, _ in got),
+                                sorted(_truth_error(c, tr) for c, _ in got))
+    for rule in ((3.0, 10.0, 0), (3.0, 0.0, 0), (3.0, 10.0, 4)):
         assert res[rule][0] <= 8.0, (rule, res[rule][0])
-        assert res[rule][1] == res[0.0, 0.0][1] and len(res[rule][1]) >= 15  # the same passes, only sooner
-    assert res[0.0, 0.0][0] >= 40.0, res[0.0, 0.0][0]  # counted in fixes, the lag waits for the bus to move on
+    for rule in ((3.0, 10.0, 0), (3.0, 0.0, 0)):
+        assert res[rule][1] == res[0.0, 0.0, 0][1] and len(res[rule][1]) >= 15  # the same passes, only sooner
+    assert res[0.0, 0.0, 0][0] >= 40.0, res[0.0, 0.0, 0][0]  # counted in fixes, the lag waits for the bus to move on
+    avg_err, late_err = np.array(res[3.0, 10.0, 4][2]), np.array(res[0.0, 0.0, 0][2])
+    assert len(avg_err) == len(late_err) and np.all(avg_err <= late_err + 0.05), (avg_err, late_err)
+    assert avg_err.max() < 5.0 < late_err.max()
 
 
 def test_flush_all_equals_bus_by_bus():
@@ -305,30 +321,41 @@ def test_stops_just_past_forks_give_the_same_passes_sooner():
     """Buses standing 6 or 12 m past junctions with several branches are often ambiguous between
     them while they stand (no heading), so their stops cannot be decided. What every branch agrees
     on is decided after hold_decide_s (`_decide_fork`: the steps before the paths part; the
-    boundary at the node where the bus crossed it as it stopped): fewer passes come out more than
-    10 s after their exit, and they are the same passes with the same times as when the matcher
-    waits for each bus to move on (hold_decide_s = 0, converge_margin = 0). Fixes with speed and
-    hdop, as the pipeline stage pushes them."""
+    boundary at the node where the bus crossed it as it stopped): with the stop placed by its first
+    fix (hold_average_fixes = 0), fewer passes come out more than 10 s after their exit, and they
+    are the same passes with the same times as when the matcher waits for each bus to move on
+    (hold_decide_s = 0, converge_margin = 0). Placed by the mean of its fixes (the default; the
+    decisive test retried at every held fix), fewer still are late, and against the simulator's
+    truth more passes are right (both ends within 2 s) and none more is on a wrong segment
+    (measured: late 40 / 26 / 10, wrong or off 16 / 16 / 12 of 266 / 266 / 263). Fixes with speed
+    and hdop, as the pipeline stage pushes them."""
     net = singapore()
     seg = net.segments()
     res = {}
-    for hold in (3.0, 0.0):
-        got = []
+    for hold, avg in ((3.0, 0), (0.0, 0), (3.0, 4)):
+        got, err = [], []
         for rid in ("315-1", "317-1"):
             rp = path(rid)
             for past in (6.0, 12.0):
                 stops = tuple((s, 40.0) for s in _fork_stops(rp, seg, past))
                 assert len(stops) >= 3
                 tr = make_trace(net, rp, sigma_m=5.0, stops=stops, seed=21)
-                m = FleetMatcher(net, hold_decide_s=hold, converge_margin=10.0 if hold else 0.0)
+                m = FleetMatcher(net, hold_decide_s=hold, converge_margin=10.0 if hold else 0.0, hold_average_fixes=avg)
                 bus = f"{rid}/{past}"
+                new = []
                 for k in range(len(tr.t_s)):
-                    got += [(c, float(tr.t_s[k])) for c in m.push(bus, tr.t_s[k], tr.lat[k], tr.lon[k],
+                    new += [(c, float(tr.t_s[k])) for c in m.push(bus, tr.t_s[k], tr.lat[k], tr.lon[k],
                                                                   speed=tr.speed[k], hdop=0.9)]
+                got += new
+                err += [_truth_error(c, tr) for c, _ in new]
         late = sum(at - c.t_exit_s > 10.0 for c, at in got)
-        res[hold] = (late, sorted((c.bus_id, c.segment_id, c.t_enter_s, c.t_exit_s, c.complete) for c, _ in got))
-    assert res[0.0][0] >= 40 and res[3.0][0] <= 0.75 * res[0.0][0], (res[3.0][0], res[0.0][0])
-    assert res[3.0][1] == res[0.0][1] and len(res[3.0][1]) >= 200  # the same passes, only sooner
+        e = np.array(err)
+        res[hold, avg] = (late, sorted((c.bus_id, c.segment_id, c.t_enter_s, c.t_exit_s, c.complete) for c, _ in got),
+                          int((e <= 2.0).sum()), int(np.isinf(e).sum()))
+    assert res[0.0, 0][0] >= 40 and res[3.0, 0][0] <= 0.75 * res[0.0, 0][0], (res[3.0, 0][0], res[0.0, 0][0])
+    assert res[3.0, 0][1] == res[0.0, 0][1] and len(res[3.0, 0][1]) >= 200  # the same passes, only sooner
+    assert res[3.0, 4][0] < res[3.0, 0][0]
+    assert res[3.0, 4][2] >= res[0.0, 0][2] and res[3.0, 4][3] <= res[0.0, 0][3], (res[3.0, 4][2:], res[0.0, 0][2:])
 
 
 def test_converged_decisions_are_the_fixed_lags_sooner():
