@@ -42,9 +42,8 @@ def run(seed: int, buses: int, duration: float, faults: tuple, city: str = "grid
     live: dict[str, list[float]] = {}
     for rec in sim.records():
         mon.observe(rec)
-        st = mon._buses.get(rec.bus_id)
-        if st is not None and st.since_eval == 0:   # the record that triggered a periodic judgement
-            r = mon.metrics(rec.bus_id)["resonance_ratio"]      # a periodic judgement (every EVAL_EVERY records)
+        if mon.just_judged(rec.bus_id):   # a periodic judgement (every EVAL_EVERY records)
+            r = mon.metrics(rec.bus_id)["resonance_ratio"]
             if np.isfinite(r):
                 live.setdefault(rec.bus_id, []).append(float(r))
     mon.evaluate_all()

@@ -204,6 +204,11 @@ class SensorHealth:
         st.flags, st.judged = new, True
         return changed
 
+    def just_judged(self, bus_id: str) -> bool:
+        """Whether the bus's last observed record triggered a periodic judgement (`observe`)."""
+        st = self._buses.get(bus_id)
+        return st is not None and st.judged and st.since_eval == 0
+
     # --- accumulation --------------------------------------------------------------------
     def _accel(self, st: _Bus, c: AccelChunk) -> None:
         x = np.asarray(c.samples, np.float32)

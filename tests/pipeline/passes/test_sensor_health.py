@@ -36,6 +36,17 @@ def test_jitter_is_the_rms_boundary_error_in_samples():
     assert "rate_jitter" in mon.flags("b")
 
 
+def test_just_judged_is_true_for_the_records_that_trigger_a_judgement():
+    mon = SensorHealth()
+    x = _noise(2, 3 * sh.EVAL_EVERY + 5).astype(np.float32)
+    judged = []
+    for k in range(x.size // 750):
+        mon.observe(AccelChunk("b", int(round(k * 1e9)), FS, x[k * 750:(k + 1) * 750]))
+        judged.append(mon.just_judged("b"))
+    assert [k + 1 for k, j in enumerate(judged) if j] == [sh.EVAL_EVERY, 2 * sh.EVAL_EVERY, 3 * sh.EVAL_EVERY]
+    assert not mon.just_judged("never-seen")
+
+
 def test_dropouts_count_the_missing_chunks_and_nan_samples():
     mon = SensorHealth()
     x = _noise(0, 200)
