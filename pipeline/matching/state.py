@@ -30,7 +30,7 @@ class MatcherState:
     r_dist: np.ndarray    # (B, H, C) float64  fix-to-candidate distance (m), inf = no candidate
     r_bp: np.ndarray      # (B, H, C) int64    back-pointer: best column of the previous step, -1 at a run start
     r_t: np.ndarray       # (B, H) float64     fix time (s)
-    r_xy: np.ndarray      # (B, H, 2) float64  fix position (metric)
+    r_xy: np.ndarray      # (B, H, 2) float64  fix position (metric; a standstill placed by its mean: that mean)
     r_held: np.ndarray    # (B, H) bool        the step absorbed a standstill
     r_t2: np.ndarray      # (B, H) float64     time of the last fix the step absorbed (= r_t if none)
     r_nh: np.ndarray      # (B, H) int64       fixes the step absorbed in a standstill
