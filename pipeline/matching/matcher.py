@@ -362,19 +362,17 @@ class FleetMatcher:
         if self.cfg.hold_decide_s > 0:
             due = ((ts - st.r_t[bs, ps] >= self.cfg.hold_decide_s) & ~st.r_early[bs, ps]
                    & (st.ndec[bs] < st.nstep[bs]))
-            if self.cfg.hold_average_fixes > 0:
-                tried = st.r_fork[bs, ps]
-            else:
-                due &= ~st.r_fork[bs, ps]
-                tried = np.zeros(len(bs), bool)
+            averaging = self.cfg.hold_average_fixes > 0
+            if not averaging:
+                due &= ~st.r_fork[bs, ps]  # the scores of a stop placed by its first fix do not change: one try
             if due.any():
-                if self.cfg.hold_average_fixes > 0:
+                if averaging:
                     self._average_standstill(bs[due], ps[due])
                 decisive = self._decisive(bs[due], ps[due])
-                for s, p, d, tr in zip(bs[due].tolist(), ps[due].tolist(), decisive.tolist(), tried[due].tolist()):
+                for s, p, d in zip(bs[due].tolist(), ps[due].tolist(), decisive.tolist()):
                     if d:
                         out += self._decide_standing(s)
-                    elif not tr:
+                    elif not st.r_fork[s, p]:  # the fork rule: once per held step
                         out += self._decide_fork(s, p)
         return fx.take(~stand)
 
@@ -396,12 +394,13 @@ class FleetMatcher:
         hit = (qs[:, None, :] == sec[:, :, None]) & np.isfinite(qd)[:, None, :]
         k = np.argmax(hit, axis=2)
         found = hit.any(axis=2) & np.isfinite(dist)
+        sig = st.r_sig[b, p][:, None]
         d2 = np.where(found, np.take_along_axis(qd, k, 1), np.inf)
-        e2 = -0.5 * w[:, None] * (d2 / st.r_sig[b, p][:, None]) ** 2
-        sc = np.where(found, st.score[b] - np.where(found, st.r_e[b, p], 0.0) + np.where(found, e2, 0.0), -np.inf)
+        e1 = -0.5 * st.r_w[b, p][:, None] * (np.where(found, dist, 0.0) / sig) ** 2   # the term in the scores now
+        sc = np.where(found, st.score[b] - e1 - 0.5 * w[:, None] * (d2 / sig) ** 2, -np.inf)
         mx = sc.max(axis=1, keepdims=True)
         st.score[b] = sc - np.where(np.isfinite(mx), mx, 0.0)
-        st.r_e[b, p] = e2
+        st.r_w[b, p] = w
         st.r_off[b, p] = np.where(found, np.take_along_axis(qo, k, 1), off)
         st.r_dist[b, p] = d2
         st.r_xy[b, p] = mean
@@ -643,7 +642,7 @@ class FleetMatcher:
         st.r_xy[b, pos] = fx.xy
         st.r_sxy[b, pos] = fx.xy
         st.r_sig[b, pos] = fx.sigma
-        st.r_e[b, pos] = -0.5 * (fx.dist / fx.sigma[:, None]) ** 2
+        st.r_w[b, pos] = 1.0
         st.r_held[b, pos] = False
         st.r_t2[b, pos] = fx.t
         st.r_nh[b, pos] = 0

@@ -36,7 +36,7 @@ class MatcherState:
     r_nh: np.ndarray      # (B, H) int64       fixes the step absorbed in a standstill
     r_sxy: np.ndarray     # (B, H, 2) float64  sum of the step's fix positions (its own + the absorbed ones)
     r_sig: np.ndarray     # (B, H) float64     σ (m) of the step's own fix
-    r_e: np.ndarray       # (B, H, C) float64  the distance term of each candidate's emission, as in its score
+    r_w: np.ndarray       # (B, H) float64     how many fixes the distance term in the step's scores counts (1; a standstill's mean: up to hold_average_fixes)
     r_early: np.ndarray   # (B, H) bool        the step was decided early, while the bus stood (hold_decide_s)
     r_j: np.ndarray       # (B, H) int64       … the candidate column it was decided on
     r_fork: np.ndarray    # (B, H) bool        the held step was tried for a decision up to the junction before it (`_decide_fork`)
@@ -60,7 +60,7 @@ class MatcherState:
             r_sec=np.zeros((B, H, C), np.int64), r_off=np.zeros((B, H, C)), r_dist=np.full((B, H, C), np.inf),
             r_bp=np.zeros((B, H, C), np.int64), r_t=np.zeros((B, H)), r_xy=np.zeros((B, H, 2)),
             r_held=np.zeros((B, H), bool), r_t2=np.zeros((B, H)), r_nh=np.zeros((B, H), np.int64),
-            r_sxy=np.zeros((B, H, 2)), r_sig=np.ones((B, H)), r_e=np.zeros((B, H, C)),
+            r_sxy=np.zeros((B, H, 2)), r_sig=np.ones((B, H)), r_w=np.ones((B, H)),
             r_early=np.zeros((B, H), bool), r_j=np.zeros((B, H), np.int64),
             r_fork=np.zeros((B, H), bool), tail_p=np.full(B, -1, np.int64),
             has_last=np.zeros(B, bool), last_t=np.full(B, -np.inf), last_xy=np.zeros((B, 2)),
