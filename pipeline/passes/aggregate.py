@@ -35,6 +35,18 @@ USABLE_FIELDS = ("iri_m_per_km", "bri_m_s2", "speed_kmh", "iri_ratio_m_per_km", 
 Z90 = 1.6448536269514722   # two-sided 90 % normal quantile
 
 
+def _median(a: np.ndarray) -> float:
+    """``np.median`` of a 1-d array, bit for bit (NaN if it holds a NaN; the mean of the two middle
+    values for an even count), without its general machinery: ≈ 3 µs instead of 15 on a segment's
+    passes, and every map update computes a handful per touched segment."""
+    s = np.sort(a, axis=None)
+    n = s.size
+    if n == 0 or np.isnan(s[-1]):
+        return float("nan")
+    k = n // 2
+    return float(s[k] if n % 2 else (s[k - 1] + s[k]) / 2)
+
+
 def segment_interval(values: np.ndarray, sigmas: np.ndarray, estimator: str, *, length_m: float | None = None,
                      shared_rel: float = 0.0, confidence: float = 0.90) -> tuple[float, float, float, float]:
     """The one segment interval (docs/estimators.md §Segment interval): ``(median, low, high,
@@ -52,16 +64,16 @@ def segment_interval(values: np.ndarray, sigmas: np.ndarray, estimator: str, *, 
     nan = float("nan")
     if v.size == 0:
         return nan, nan, nan, nan
-    med = float(np.median(v))
+    med = float(_median(v))
     if not med > 0:
         return med, nan, nan, nan
     s_fin = s[np.isfinite(s)]
-    sig_pass_rel = float(np.median(s_fin)) / med if s_fin.size else 0.0
+    sig_pass_rel = float(_median(s_fin)) / med if s_fin.size else 0.0
     se_est = estimator_shared_rel(estimator, length_m, v, s)
     if v.size == 1:
         rel = math.hypot(sig_pass_rel, shared_rel)
     else:
-        scatter_rel = _MAD_SCALE * float(np.median(np.abs(v - med))) / med
+        scatter_rel = _MAD_SCALE * float(_median(np.abs(v - med))) / med
         rel = math.sqrt((1.2533 * scatter_rel) ** 2 / v.size + se_est ** 2 + shared_rel ** 2)
     zq = _z(confidence)
     return med, med * math.exp(-zq * rel), med * math.exp(zq * rel), se_est
@@ -81,7 +93,7 @@ def estimator_shared_rel(estimator: str, length_m: float | None, iri: np.ndarray
         return reconstruction_shared_rel(length_m)
     rel = sigma / iri
     rel = rel[np.isfinite(rel) & (rel > 0)]
-    pass_rel = float(np.median(rel)) if rel.size else 0.0
+    pass_rel = float(_median(rel)) if rel.size else 0.0
     return max(pass_rel, shared_error_rel(length_m, "ratio"))
 
 
@@ -165,13 +177,20 @@ def median_ci(sorted_x: np.ndarray, confidence: float = 0.95) -> tuple[float, fl
     n = sorted_x.size
     if n == 0:
         return float("nan"), float("nan")
-    # [x_(j), x_(n-1-j)] (0-based) covers the median when j+1 ≤ B ≤ n-1-j, B = #values below it ~ Bin(n, ½)
+    j = _median_ci_rank(int(n), float(confidence))
+    lo, hi = sorted_x[j], sorted_x[n - 1 - j]
+    return float(lo), float(hi)
+
+
+@lru_cache(maxsize=4096)
+def _median_ci_rank(n: int, confidence: float) -> int:
+    """The largest j whose [x_(j), x_(n-1-j)] (0-based) covers the median with ≥ ``confidence``
+    (0 when none does): it covers it when j+1 ≤ B ≤ n-1-j, B = #values below it ~ Bin(n, ½).
+    Depends on n alone, and scipy's binomial CDF costs ≈ 0.1 ms a call: once per n."""
     j = np.arange(0, (n + 1) // 2)
     cover = stats.binom.cdf(n - j - 1, n, 0.5) - stats.binom.cdf(j, n, 0.5)
     ok = np.flatnonzero(cover >= confidence)
-    j = int(ok.max()) if ok.size else 0
-    lo, hi = sorted_x[j], sorted_x[n - 1 - j]
-    return float(lo), float(hi)
+    return int(ok.max()) if ok.size else 0
 
 
 def theil_sen_per_month(t_s: np.ndarray, y: np.ndarray) -> float:
@@ -331,7 +350,7 @@ def finalize(agg: SegmentAggregate, min_passes: int = DEFAULT_MIN_PASSES, confid
     else:
         t_iri = t
     iri_s, bri_s = np.sort(iri), np.sort(bri)
-    iri_med, bri_med = float(np.median(iri_s)), float(np.median(bri_s))
+    iri_med, bri_med = float(_median(iri_s)), float(_median(bri_s))
     plo, phi = median_ci(iri_s, confidence)
     blo, bhi = median_ci(bri_s, confidence)
     se_cal = calibration_se_rel(ctx.calibration, [agg.bus_types.get(b, "") for b in buses], spd)
@@ -344,9 +363,9 @@ def finalize(agg: SegmentAggregate, min_passes: int = DEFAULT_MIN_PASSES, confid
     blo, bhi = _widen(bri_med, blo, bhi, _z(confidence) * se_gain)   # BRI is measured: only the gains' error is shared
     span_days = max((t.max() - t.min()) / 86400.0, 1.0)  # at least one day: avoid inflating a burst
     props.update(
-        iri_m_per_km=iri_med, iri_ci_low=ilo, iri_ci_high=ihi, iri_mad=float(_MAD_SCALE * np.median(np.abs(iri - iri_med))),
-        bri_m_s2=bri_med, bri_ci_low=blo, bri_ci_high=bhi, bri_mad=float(_MAD_SCALE * np.median(np.abs(bri - bri_med))),
-        speed_kmh=float(np.median(spd)),
+        iri_m_per_km=iri_med, iri_ci_low=ilo, iri_ci_high=ihi, iri_mad=float(_MAD_SCALE * _median(np.abs(iri - iri_med))),
+        bri_m_s2=bri_med, bri_ci_low=blo, bri_ci_high=bhi, bri_mad=float(_MAD_SCALE * _median(np.abs(bri - bri_med))),
+        speed_kmh=float(_median(spd)),
         trend_iri_per_month=theil_sen_per_month(t_iri, iri) if iri.size >= 5 and (t_iri.max() - t_iri.min()) >= 86400.0 else nan,
         passes_per_day=float(n / span_days),
         ride_quality_class=ride_quality_class(bri_med) if math.isfinite(bri_med) else "",

@@ -179,6 +179,7 @@ class _BusState:
     gps_h: list[np.ndarray] = field(default_factory=list)
     gps_lat: list[np.ndarray] = field(default_factory=list)
     gps_lon: list[np.ndarray] = field(default_factory=list)
+    gps_clean: bool = False  # gps_* is one array, sorted and without duplicate times (`Windowing._gps`)
     crossings: list[Any] = field(default_factory=list)
     gps_until_s: float = -math.inf  # newest GPS fix seen: crossings can only come for times before it
     exits_until_s: float = -math.inf  # newest exit of a crossing seen: the next one enters after it
@@ -280,6 +281,7 @@ class Windowing:
         if t.size:
             st.gps_until_s = max(st.gps_until_s, float(np.nanmax(t)))
         st.gps_t.append(t)
+        st.gps_clean = False
         st.gps_v.append(as_arr(speed_mps))
         st.gps_h.append(as_arr(hdop))
         st.gps_lat.append(as_arr(lat))
@@ -502,11 +504,13 @@ class Windowing:
     @staticmethod
     def _gps(st: _BusState) -> tuple[np.ndarray, ...]:
         """Consolidate the bus's fixes: sorted by time, duplicates (same t) removed."""
-        if len(st.gps_t) > 1 or (st.gps_t and np.any(np.diff(st.gps_t[0]) <= 0)):
+        # checked once per new batch of fixes, not on every call (every pass and every trim asks)
+        if not st.gps_clean and (len(st.gps_t) > 1 or (st.gps_t and np.any(np.diff(st.gps_t[0]) <= 0))):
             arrs = [np.concatenate(lst) for lst in (st.gps_t, st.gps_v, st.gps_h, st.gps_lat, st.gps_lon)]
             _, idx = np.unique(arrs[0], return_index=True)
             for lst, a in zip((st.gps_t, st.gps_v, st.gps_h, st.gps_lat, st.gps_lon), arrs):
                 lst[:] = [a[idx]]
+        st.gps_clean = True  # one sorted array now (slicing it in _trim keeps it so)
         if not st.gps_t:
             return tuple(np.empty(0) for _ in range(5))
         return st.gps_t[0], st.gps_v[0], st.gps_h[0], st.gps_lat[0], st.gps_lon[0]
@@ -522,7 +526,11 @@ class Windowing:
         ready.sort(key=lambda c: (c.t_enter_s, c.segment_id))
         out = [self._build(st, c) for c in ready]
         self.stats["passes"] += len(out)
-        self._trim(st)
+        if out or final:
+            # what the built passes held can go now; with nothing built, the trim waits for the
+            # next `_maybe_trim` (every 8 blocks): poll() asks every bus with a pending crossing on
+            # every batch, and trimming each of them every time was ≈ 4 % of a worker's CPU
+            self._trim(st)
         return out
 
     # --- pass building --------------------------------------------------------------------

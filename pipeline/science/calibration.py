@@ -35,6 +35,7 @@ import io
 import json
 import math
 from dataclasses import dataclass, fields, replace
+from functools import lru_cache
 from pathlib import Path
 
 import numpy as np
@@ -58,6 +59,18 @@ SPEED_ABOVE = "above_max_speed"
 
 def _tuple(v: ArrayLike | None) -> tuple[float, ...] | None:
     return None if v is None else tuple(float(x) for x in np.asarray(v, dtype=float).ravel())
+
+
+@lru_cache(maxsize=64)
+def _nodes(speeds: tuple[float, ...], values: tuple[float, ...], loglog: bool
+           ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, float | None]:
+    """A table column as `CalibrationTable._interp` uses it, built once per (speeds, values): the
+    bins and values, the interpolation's nodes (their logs for log-log) and the slope of the last
+    segment (None for a one-bin table). Per pass these conversions cost more than the interpolation."""
+    x0, y0 = np.asarray(speeds, dtype=float), np.asarray(values, dtype=float)
+    xs, ys = (np.log(x0), np.log(y0)) if loglog else (x0, y0)
+    slope = float((ys[-1] - ys[-2]) / (xs[-1] - xs[-2])) if len(xs) >= 2 else None
+    return x0, y0, xs, ys, slope
 
 
 @dataclass(frozen=True)
@@ -130,19 +143,15 @@ class CalibrationTable:
     def _interp(self, values: tuple[float, ...], speed_kmh: ArrayLike, loglog: bool = False) -> np.ndarray:
         v = np.asarray(speed_kmh, dtype=float)
         ok = (v >= self.v_min) & (v <= self.v_max)
-        xs = np.asarray(self.speeds_kmh)
-        ys = np.asarray(values)
-        at_bin = np.isin(v, xs)                    # bin centres: the table's own value, bit for bit
-        exact = np.interp(v, xs, ys)
+        x0, y0, xs, ys, slope = _nodes(self.speeds_kmh, values, loglog)
         if loglog:  # b1 grows as a power of speed (model tables ≈ v^0.54): straight in log-log
+            at_bin = (v[..., None] == x0).any(axis=-1)  # bin centres: the table's own value, bit for bit
+            exact = np.interp(v, x0, y0)
             with np.errstate(divide="ignore", invalid="ignore"):
                 v = np.log(np.where(v > 0, v, np.nan))
-            xs, ys = np.log(xs), np.log(ys)
         y = np.interp(v, xs, ys)
-        if len(xs) >= 2:  # extrapolate the last segment above the table
-            slope = (ys[-1] - ys[-2]) / (xs[-1] - xs[-2])
-            above = v > xs[-1]
-            y = np.where(above, ys[-1] + slope * (v - xs[-1]), y)
+        if slope is not None:  # extrapolate the last segment above the table
+            y = np.where(v > xs[-1], ys[-1] + slope * (v - xs[-1]), y)
         if loglog:
             y = np.where(at_bin, exact, np.exp(y))
         return np.where(ok, y, np.nan)

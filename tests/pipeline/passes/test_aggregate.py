@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 from scipy import stats
 
-from busride.pipeline.passes.aggregate import SegmentAggregate, aggregate_passes, finalize, median_ci, merge, merge_all, theil_sen_per_month
+from busride.pipeline.passes.aggregate import SegmentAggregate, _median, _median_ci_rank, aggregate_passes, finalize, median_ci, merge, merge_all, theil_sen_per_month
 from busride.storage.segments import PassRecord
 
 DAY = 86400 * 10**9
@@ -65,6 +65,29 @@ def test_median_ci_coverage_is_at_least_nominal():
         hits = sum(lo <= 0 <= hi for lo, hi in (median_ci(np.sort(rng.standard_normal(n))) for _ in range(2000)))
         assert hits / 2000 >= 0.94, n
     assert median_ci(np.array([1.0, 2.0, 3.0])) == (1.0, 3.0)  # n < 6: min..max (75 % coverage)
+
+
+def test_median_ci_rank_is_the_binomial_order_statistic():
+    # the rank is cached per n: it must be the exact binomial choice, n = 1 … 200
+    for n in range(1, 201):
+        j = _median_ci_rank(n, 0.95)
+        cover = stats.binom.cdf(n - j - 1, n, 0.5) - stats.binom.cdf(j, n, 0.5)
+        wider_next = stats.binom.cdf(n - j - 2, n, 0.5) - stats.binom.cdf(j + 1, n, 0.5)
+        assert (cover >= 0.95 or j == 0) and (wider_next < 0.95 or j + 1 > (n - 1) // 2), n
+    assert [_median_ci_rank(n, 0.95) for n in (5, 6, 9, 20, 100)] == [0, 0, 1, 5, 39]
+
+
+def test_the_fast_median_is_numpys_bit_for_bit():
+    rng = np.random.default_rng(3)
+    for trial in range(4000):
+        n = int(rng.integers(0, 60)) if trial % 10 else int(rng.integers(60, 3000))
+        a = rng.lognormal(0.5, 0.6, n) * rng.choice([1.0, 1e-3, 1e3])
+        if n and trial % 7 == 0:
+            a[rng.integers(n)] = rng.choice([np.nan, np.inf, -np.inf])
+        with np.errstate(invalid="ignore"):
+            ref = float(np.median(a)) if n else float("nan")
+        got = _median(a)
+        assert (math.isnan(ref) and math.isnan(got)) or got == ref, (n, got, ref)
 
 
 def test_trend_theil_sen_per_month():

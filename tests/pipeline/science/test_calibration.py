@@ -42,6 +42,48 @@ def test_ratio_results_at_bin_centres_are_unchanged_by_the_log_log_interpolation
     np.testing.assert_allclose(t.b1_at(mid), b[:-1] * (mid / v[:-1]) ** (np.log(b[1:] / b[:-1]) / np.log(v[1:] / v[:-1])))
 
 
+def _interp_reference(t: CalibrationTable, values, speed_kmh, loglog=False):
+    """`CalibrationTable._interp` as it was written first (its conversions on every call)."""
+    v = np.asarray(speed_kmh, dtype=float)
+    ok = (v >= t.v_min) & (v <= t.v_max)
+    xs, ys = np.asarray(t.speeds_kmh), np.asarray(values)
+    at_bin = np.isin(v, xs)
+    exact = np.interp(v, xs, ys)
+    if loglog:
+        with np.errstate(divide="ignore", invalid="ignore"):
+            v = np.log(np.where(v > 0, v, np.nan))
+        xs, ys = np.log(xs), np.log(ys)
+    y = np.interp(v, xs, ys)
+    if len(xs) >= 2:
+        slope = (ys[-1] - ys[-2]) / (xs[-1] - xs[-2])
+        y = np.where(v > xs[-1], ys[-1] + slope * (v - xs[-1]), y)
+    if loglog:
+        y = np.where(at_bin, exact, np.exp(y))
+    return np.where(ok, y, np.nan)
+
+
+def test_the_interpolation_with_cached_nodes_is_the_first_one_bit_for_bit():
+    rng = np.random.default_rng(5)
+    field = PAPER_TABLE8.with_(sigma_rel=(0.1, 0.11, 0.12, 0.1, 0.09, 0.08, 0.1, 0.12), b1_se_rel=(0.02,) * 8,
+                               min_speed_kmh=5.0)
+    one_bin = CalibrationTable(speeds_kmh=(30.0,), b1=(0.1,), r2=(0.8,))
+    for t in (PAPER_TABLE8, field, one_bin):
+        for values, loglog in [(t.b1, True), (t.r2, False), (t.sigma_rel, False), (t.b1_se_rel, False)]:
+            if values is None:
+                continue
+            for trial in range(600):
+                n = int(rng.integers(1, 6))
+                kind = trial % 4
+                v = (rng.uniform(-5.0, 120.0, n) if kind == 0 else
+                     np.asarray(t.speeds_kmh)[rng.integers(0, len(t.speeds_kmh), n)] if kind == 1 else
+                     np.full(n, np.nan) if kind == 2 else rng.uniform(-5.0, 120.0, (2, n)))
+                if trial % 9 == 0:
+                    v = float(np.ravel(v)[0])
+                got, ref = t._interp(values, v, loglog), _interp_reference(t, values, v, loglog)
+                assert np.shape(got) == np.shape(ref)
+                np.testing.assert_array_equal(got, ref)
+
+
 def test_speed_policy_edges():
     t = PAPER_TABLE8
     v = np.array([0.0, 5.0, 9.999, 10.0, 80.0, 80.001, 85.0, 90.0, 90.001, 120.0, np.nan])
