@@ -74,6 +74,7 @@ class Decoded:
     minor: int = 0    # schema minor version the sender spoke
     resend: bool = False  # the edge re-sent this from its spool (header flag)
     epoch: int = 0    # the sender's spool epoch (header; 0: none given)
+    meta: dict[str, str] | None = field(default=None, compare=False, repr=False)  # gps: the LocationFix's metadata, read once
 
     @property
     def key(self) -> str:
@@ -259,6 +260,7 @@ def decode(key: str, payload: bytes, attachment: bytes | None, header: Header | 
             raise WireError("stream_mismatch", f"{key}: attachment says stream {hdr.stream!r}")
 
     minor = 0
+    meta: dict[str, str] | None = None
     if stream == "accel":
         m = _parse(AccelBlock, payload, stream)
         msg_bus, seq, t_ns, minor = m.bus_id, m.seq, m.t0_ns, m.schema_minor
@@ -296,7 +298,7 @@ def decode(key: str, payload: bytes, attachment: bytes | None, header: Header | 
         if hdr.t_ns != t_ns:
             raise WireError("time_mismatch", f"{key}: attachment t_ns {hdr.t_ns} but payload {t_ns}")
     return Decoded(fleet, bus, stream, int(seq), int(t_ns), m, payload, int(minor), bool(hdr and hdr.resend),
-                   hdr.epoch if hdr is not None else 0)
+                   hdr.epoch if hdr is not None else 0, meta)
 
 
 @dataclass(frozen=True)
@@ -312,10 +314,12 @@ class GpsFields:
     hdop: float
 
 
-def gps_fields(fix) -> GpsFields:
+def gps_fields(fix, meta: dict[str, str] | None = None) -> GpsFields:
     """Undo `encode_gps`: speed = |velocity| (or metadata), course from heading, HDOP from metadata
-    (or from the covariance via `UERE_M` if another writer left metadata out)."""
-    meta = _meta(fix)
+    (or from the covariance via `UERE_M` if another writer left metadata out). ``meta``: the fix's
+    metadata as a dict, if the caller has read it already (`decode` has)."""
+    if meta is None:
+        meta = _meta(fix)
     speed = math.hypot(fix.velocity.x, fix.velocity.y) if fix.HasField("velocity") else float(meta.get(META_SPEED, "nan"))
     course = math.degrees(fix.heading) if fix.HasField("heading") else math.nan
     if META_HDOP in meta:
@@ -333,7 +337,7 @@ def to_record(d: Decoded) -> Record | None:
     if d.stream == "accel":
         return AccelChunk(d.bus, m.t0_ns, m.rate_hz, accel_samples(m), m.gravity_included, m.sensor_id, d.seq)
     if d.stream == "gps":
-        g = gps_fields(m)
+        g = gps_fields(m, d.meta)
         return GpsFix(d.bus, g.t_ns, g.lat_deg, g.lon_deg, g.alt_m, g.speed_mps, g.course_deg, g.hdop, d.seq)
     return None
 

@@ -64,6 +64,10 @@ def test_gps_round_trip_is_a_foxglove_location_fix():
     assert meta["busride.seq"] == "3" and meta["busride.bus"] == "b1" and meta["busride.schema"] == "1.0"
     g = w.gps_fields(d.message)
     assert (g.t_ns, g.speed_mps, g.course_deg, g.hdop, g.alt_m) == (5_000_000_001, pytest.approx(10.0), pytest.approx(90.0), 1.5, 12.0)
+    # the typed record reuses the metadata decode read: the same numbers as reading it again
+    r = d.record
+    assert d.meta == meta and (r.t_ns, r.lat_deg, r.lon_deg, r.alt_m, r.speed_mps, r.course_deg, r.hdop) == \
+        (g.t_ns, g.lat_deg, g.lon_deg, g.alt_m, g.speed_mps, g.course_deg, g.hdop)
 
 
 def test_gps_unreported_fields_stay_unreported():
