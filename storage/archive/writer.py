@@ -25,6 +25,7 @@ from mcap.writer import CompressionType, Writer
 
 from busride.core.errors import BusrideError
 from busride.storage.archive import records
+from busride.storage.archive.packed import use_packed_chunks
 from busride.storage.archive.recovery import RecoveryReport, recover_directory
 
 log = logging.getLogger(__name__)
@@ -251,6 +252,7 @@ class ArchiveWriter:
             path = self._new_path()
             stream = open(path, "xb", buffering=1024 * 1024)
             writer = Writer(stream, chunk_size=self.chunk_size, compression=_COMPRESSION[self.compression])
+            use_packed_chunks(writer)  # the same bytes, the Message record in one struct.pack
             writer.start(profile=PROFILE, library=LIBRARY)
             self._file = _OpenFile(path, stream, writer, self._clock(), {}, {})
             self.files.append(path)
