@@ -122,6 +122,11 @@ class StreamState:
                            hist, int(obj.get("last_delivered_t_ns", 0)))
 
 
+# json.dumps(obj, separators=…) builds a new encoder on every call: a quarter of a journal line's
+# cost, and a save writes a line per active stream (every stream of a moving fleet, twice a second)
+_COMPACT = json.JSONEncoder(separators=(",", ":"))
+
+
 class IngestState:
     """All streams' state + where in the archive it was last made consistent."""
 
@@ -165,9 +170,10 @@ class IngestState:
         if self._journal_bytes > max(COMPACT_MIN_BYTES, COMPACT_RATIO * self._snapshot_bytes):
             self.compact()
             return
-        lines = [json.dumps({"s": k, **self.streams[key].to_json()}, separators=(",", ":"))
+        enc = _COMPACT.encode
+        lines = [enc({"s": k, **self.streams[key].to_json()})
                  for key in sorted(self.dirty) if key in self.streams for k in (self.streams[key].id,)]
-        lines.append(json.dumps({"mark": archive_mark}, separators=(",", ":")))
+        lines.append(enc({"mark": archive_mark}))
         data = ("\n".join(lines) + "\n").encode()
         self._journal.write(data)
         self._journal.flush()

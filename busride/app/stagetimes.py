@@ -2,7 +2,7 @@
 
 * **Busy time per stage** (cumulative CPU seconds of the calling thread inside the stage's calls,
   `time.thread_time`: wall time would also count waiting for the GIL or for a core on a loaded
-  machine): ``archive`` (MCAP writes + durable flushes), ``pipeline`` (the hand-off's batches,
+  machine): ``archive`` (MCAP writes — one in 8 timed, `TimedArchive` — + durable flushes), ``pipeline`` (the hand-off's batches,
   store included), ``store`` (segment-store writes). Whatever else the process burns (Zenoh's threads, decode, validation,
   dedupe, acks) is its CPU time minus these: ``busride run`` reports both, the reader subtracts.
 * **Segment exit → map latency**: when the aggregates of a batch of passes are committed (from then on
@@ -65,17 +65,28 @@ def latency_percentile(hist: list[int], q: float, bin_s: float = BIN_S) -> float
 
 
 class TimedArchive:
-    """An `ArchiveWriter` whose writes and durable flushes count as ``archive`` busy time."""
+    """An `ArchiveWriter` whose writes and durable flushes count as ``archive`` busy time.
+
+    Writes are timed one in ``WRITE_SAMPLE`` (that one counted ``WRITE_SAMPLE`` times): a write is
+    ≈ 10–15 µs and two ``thread_time`` reads plus the lock cost ≈ 3 µs, a fifth of the write, on
+    every message. Every write does the same work (the occasional chunk close with its compression
+    falls on any call), so the sample is unbiased; durable flushes are all timed."""
+
+    WRITE_SAMPLE = 8
 
     def __init__(self, archive: Any, times: StageTimes) -> None:
         self._a, self._times = archive, times
+        self._writes = 0
 
     def write(self, *a: Any, **kw: Any) -> Any:
+        self._writes += 1
+        if self._writes % self.WRITE_SAMPLE:
+            return self._a.write(*a, **kw)
         t = time.thread_time()
         try:
             return self._a.write(*a, **kw)
         finally:
-            self._times.add("archive", time.thread_time() - t)
+            self._times.add("archive", self.WRITE_SAMPLE * (time.thread_time() - t))
 
     def flush_durable(self) -> int:
         t = time.thread_time()

@@ -7,7 +7,8 @@ import time
 
 import numpy as np
 
-from busride.app.stagetimes import BIN_S, N_BINS, StageTimes, TimedStore, latency_percentile
+from busride.app.stagetimes import BIN_S, N_BINS, StageTimes, TimedArchive, TimedStore, latency_percentile
+from busride.storage.archive import ArchiveWriter
 from busride.storage.segments import SegmentStore
 from busride.storage.segments.model import PassRecord
 
@@ -56,3 +57,21 @@ def test_timed_store_records_latency_at_the_aggregate_commit(tmp_path) -> None:
         assert len(st.passes("s1")) == 2  # everything else goes to the store itself
     finally:
         st.close()
+
+
+def test_timed_archive_writes_everything_and_estimates_its_cpu(tmp_path) -> None:
+    times = StageTimes()
+    a = ArchiveWriter(tmp_path)
+    ta = TimedArchive(a, times)
+    payload = np.random.default_rng(1).bytes(3000)
+    n = 40 * TimedArchive.WRITE_SAMPLE
+    c0 = time.thread_time()
+    for k in range(n):
+        ta.write("/f/b/accel", "s", "protobuf", b"x", "protobuf", payload, k + 1, k, k, {"bus": "b"})
+    cpu = time.thread_time() - c0
+    assert ta.written == n                         # every write reached the archive (sampling times, never skips)
+    busy = times.snapshot()["busy_s"]["archive"]
+    assert 0.0 < busy < 3.0 * cpu + 0.05           # an estimate from one write in WRITE_SAMPLE, scaled
+    ta.flush_durable()
+    assert times.snapshot()["busy_s"]["archive"] >= busy and a.durable == n
+    a.close()
