@@ -143,10 +143,11 @@ class IngestService:
         self.max_buffer = max_buffer
         self.advanced = advanced
         self.ingest_id = ingest_id
-        # The dedupe state file is rewritten whole (O(streams)); at thousands of buses that costs more
-        # than everything else ingest does. It may lag the archive safely (start-up re-scans the
-        # archive from the file open at the last save), so a large fleet can save it less often than
-        # it flushes. None = after every durable flush (the default, as before).
+        # Each save appends a journal line per stream touched since the last one (IngestState.save):
+        # with a moving fleet that is every stream, twice a second (≈ 7 % of ingest's worker at 700
+        # buses). The state may lag the archive safely (start-up re-scans the archive from the file
+        # open at the last save), so a large fleet can save it less often than it flushes.
+        # None = after every durable flush (the default).
         self.state_save_ns = None if state_save_s is None else int(state_save_s * 1e9)
         self._last_state_save = -(1 << 62)
         self.counters: Counter[str] = Counter()
