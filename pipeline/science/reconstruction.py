@@ -173,18 +173,22 @@ def _hann(n: int) -> np.ndarray:
     return hann(n, sym=False)
 
 
-def _welch(x: np.ndarray, fs: float, nperseg: int) -> tuple[np.ndarray, np.ndarray]:
+def _welch(x: np.ndarray, fs: float, nperseg: int, f_max: float = np.inf) -> tuple[np.ndarray, np.ndarray]:
     """`scipy.signal.welch(x, fs, nperseg=nperseg)` (periodic Hann, 50 % overlap, each frame's mean
     removed, one-sided density), the frames as one strided array and one rfft call: the same values
     (tested against scipy to 1e-12) at a fifth of the time — scipy's general STFT machinery was
-    ≈ 0.8 ms of a ≈ 1.9 ms reconstruction (bench/bench_science.py)."""
+    ≈ 0.8 ms of a ≈ 1.9 ms reconstruction (bench/bench_science.py). ``f_max``: only the bins up to
+    the first one above it are returned (the band search needs ≈ 40 of 1 025)."""
     step = nperseg - nperseg // 2
     frames = np.lib.stride_tricks.sliding_window_view(x, nperseg)[::step]
     w = _hann(nperseg)
     spec = np.fft.rfft((frames - frames.mean(axis=1, keepdims=True)) * w, axis=1)
+    f = np.fft.rfftfreq(nperseg, 1.0 / fs)
+    k = f.size if not np.isfinite(f_max) else min(f.size, int(np.searchsorted(f, f_max, side="right")) + 1)
+    spec = spec[:, :k]
     p = (spec.real**2 + spec.imag**2).mean(axis=0) / (fs * float(np.sum(w * w)))
-    p[1: None if nperseg % 2 else -1] *= 2.0   # one-sided: every bin but DC (and Nyquist, n even) twice
-    return np.fft.rfftfreq(nperseg, 1.0 / fs), p
+    p[1: (None if nperseg % 2 or k < f.size else -1)] *= 2.0   # one-sided: every bin but DC (and Nyquist, n even) twice
+    return f[:k], p
 
 
 def _geomspace(a: float, b: float, num: int) -> np.ndarray:
@@ -205,7 +209,7 @@ def _line(x: np.ndarray, y: np.ndarray) -> tuple[float, float]:
 def _usable_band(acc: np.ndarray, fs: float, noise: float, f_top: float, snr: float) -> tuple[float, float]:
     """The contiguous run around 2 Hz where the signal PSD ≥ snr × the noise PSD, within [0.3, f_top]."""
     nper = int(min(acc.size, max(64, 2 ** int(np.log2(fs * 4)))))
-    f, p = _welch(acc, fs, nper)
+    f, p = _welch(acc, fs, nper, f_max=f_top)   # no bin above f_top can be in the band
     ok = (f >= F_MIN_HZ) & (f <= f_top)
     if noise > 0:
         ok &= p >= snr * 2 * noise**2 / fs

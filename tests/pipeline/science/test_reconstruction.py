@@ -295,6 +295,11 @@ def test_the_usable_bands_spectrum_is_scipys_welch(n: int, nperseg: int, fs: flo
     f, p = _welch(x, fs, nperseg)
     assert np.array_equal(f, f_ref)
     assert p == pytest.approx(p_ref, rel=1e-12, abs=1e-15 * p_ref.max())
+    for f_max in (0.0, 2.0, 15.0, f[-2], f[-1], 1e9):   # the band search's bins only: the same values, bit for bit
+        fk, pk = _welch(x, fs, nperseg, f_max=f_max)
+        k = fk.size
+        assert k == min(f.size, int(np.count_nonzero(f <= f_max)) + 1)
+        assert np.array_equal(fk, f[:k]) and np.array_equal(pk, p[:k])
 
 
 @pytest.mark.parametrize("m, alpha", [(12_500, 0.18), (7_582, 0.7), (2, 1.0), (3, 1.0), (1_001, 1.0), (64, 0.01), (100, 0.0)])
