@@ -64,16 +64,16 @@ def segment_interval(values: np.ndarray, sigmas: np.ndarray, estimator: str, *, 
     nan = float("nan")
     if v.size == 0:
         return nan, nan, nan, nan
-    med = float(_median(v))
+    med = _median(v)
     if not med > 0:
         return med, nan, nan, nan
     s_fin = s[np.isfinite(s)]
-    sig_pass_rel = float(_median(s_fin)) / med if s_fin.size else 0.0
+    sig_pass_rel = _median(s_fin) / med if s_fin.size else 0.0
     se_est = estimator_shared_rel(estimator, length_m, v, s)
     if v.size == 1:
         rel = math.hypot(sig_pass_rel, shared_rel)
     else:
-        scatter_rel = _MAD_SCALE * float(_median(np.abs(v - med))) / med
+        scatter_rel = _MAD_SCALE * _median(np.abs(v - med)) / med
         rel = math.sqrt((1.2533 * scatter_rel) ** 2 / v.size + se_est ** 2 + shared_rel ** 2)
     zq = _z(confidence)
     return med, med * math.exp(-zq * rel), med * math.exp(zq * rel), se_est
@@ -93,7 +93,7 @@ def estimator_shared_rel(estimator: str, length_m: float | None, iri: np.ndarray
         return reconstruction_shared_rel(length_m)
     rel = sigma / iri
     rel = rel[np.isfinite(rel) & (rel > 0)]
-    pass_rel = float(_median(rel)) if rel.size else 0.0
+    pass_rel = _median(rel) if rel.size else 0.0
     return max(pass_rel, shared_error_rel(length_m, "ratio"))
 
 
@@ -350,7 +350,7 @@ def finalize(agg: SegmentAggregate, min_passes: int = DEFAULT_MIN_PASSES, confid
     else:
         t_iri = t
     iri_s, bri_s = np.sort(iri), np.sort(bri)
-    iri_med, bri_med = float(_median(iri_s)), float(_median(bri_s))
+    iri_med, bri_med = _median(iri_s), _median(bri_s)
     plo, phi = median_ci(iri_s, confidence)
     blo, bhi = median_ci(bri_s, confidence)
     se_cal = calibration_se_rel(ctx.calibration, [agg.bus_types.get(b, "") for b in buses], spd)
@@ -365,7 +365,7 @@ def finalize(agg: SegmentAggregate, min_passes: int = DEFAULT_MIN_PASSES, confid
     props.update(
         iri_m_per_km=iri_med, iri_ci_low=ilo, iri_ci_high=ihi, iri_mad=float(_MAD_SCALE * _median(np.abs(iri - iri_med))),
         bri_m_s2=bri_med, bri_ci_low=blo, bri_ci_high=bhi, bri_mad=float(_MAD_SCALE * _median(np.abs(bri - bri_med))),
-        speed_kmh=float(_median(spd)),
+        speed_kmh=_median(spd),
         trend_iri_per_month=theil_sen_per_month(t_iri, iri) if iri.size >= 5 and (t_iri.max() - t_iri.min()) >= 86400.0 else nan,
         passes_per_day=float(n / span_days),
         ride_quality_class=ride_quality_class(bri_med) if math.isfinite(bri_med) else "",

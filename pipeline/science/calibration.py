@@ -70,6 +70,8 @@ def _nodes(speeds: tuple[float, ...], values: tuple[float, ...], loglog: bool
     x0, y0 = np.asarray(speeds, dtype=float), np.asarray(values, dtype=float)
     xs, ys = (np.log(x0), np.log(y0)) if loglog else (x0, y0)
     slope = float((ys[-1] - ys[-2]) / (xs[-1] - xs[-2])) if len(xs) >= 2 else None
+    for a in (x0, y0, xs, ys):
+        a.flags.writeable = False   # shared by every call (the cache): read-only
     return x0, y0, xs, ys, slope
 
 
