@@ -148,6 +148,15 @@ class _Chunk:
         sos, _ = sos_and_zi(self.rate_hz)
         zi = self.state[7:].reshape(sos.shape[0], 2)
         y = signal.sosfilt(sos, self.state[5] + self.state[6] * self.codes[:m], zi=zi)[0]
+        if self.state[4] <= self.t0:
+            # no sample of the chunk settling (the common case): the same sums, bit for bit,
+            # without the masks and the stacked (4, m) array (≈ 55 → 43 µs; two per pass)
+            y2 = y * y
+            s2, s4, one = y2 * self.dt, y2 * y2 * self.dt, np.full(m, self.dt)
+            out = base + np.array([s2[:k].sum(), s4[:k].sum(), one[:k].sum(), 0.0])
+            if w > 0.0:
+                out += w * np.array([s2[k], s4[k], one[k], 0.0])
+            return out
         settling = (self.t0 + self.dt * np.arange(m)) < self.state[4]
         valid = ~settling
         y2 = y * y

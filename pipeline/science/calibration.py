@@ -186,7 +186,8 @@ class CalibrationTable:
         calibration's uncertainty carried into every IRI). Tables without it are unchanged, bit for bit."""
         bri = np.asarray(bri, dtype=float)
         b1 = self.b1_at(speed_kmh)
-        b2 = self.b2_at(speed_kmh)
+        # b2_at, without interpolating b1 a second time for a table through the origin
+        b2 = np.where(np.isnan(b1), np.nan, 0.0) if self.b2 is None else self._interp(self.b2, speed_kmh)
         iri = np.maximum((bri - b2) / b1, 0.0)
         iri = np.where(np.isnan(b1) | np.isnan(bri), np.nan, iri)
         rel = self.sigma_rel_at(speed_kmh)

@@ -441,3 +441,43 @@ def test_a_moving_bus_keeps_only_the_records_its_next_crossings_can_need():
     late = Crossing("b", "old", cs[3].t_enter_s, cs[3].t_exit_s, 0.1, 0.1, 10.0, 10, 1.0, True)
     w.add_crossings([late])
     assert w.stats["crossings_out_of_order"] == 1
+
+
+def _at_reference(c, t: float) -> np.ndarray:
+    """`_Chunk.at` with the settling masks on every sample (its general path, as first written)."""
+    from scipy import signal
+
+    from busride.pipeline.passes.windowing import sos_and_zi
+
+    n, base = c.codes.size, c.state[:4]
+    f = min(max((t - c.t0) / c.dt, 0.0), float(n))
+    if n == 0 or f <= 0.0:
+        return base.copy()
+    k = min(int(f), n - 1)
+    w = f - k
+    m = k + 1 if w > 0.0 else k
+    sos, _ = sos_and_zi(c.rate_hz)
+    y = signal.sosfilt(sos, c.state[5] + c.state[6] * c.codes[:m], zi=c.state[7:].reshape(sos.shape[0], 2))[0]
+    settling = (c.t0 + c.dt * np.arange(m)) < c.state[4]
+    valid = ~settling
+    y2 = y * y
+    parts = np.stack((np.where(valid, y2 * c.dt, 0.0), np.where(valid, y2 * y2 * c.dt, 0.0), valid * c.dt, settling * c.dt))
+    out = base + parts[:, :k].sum(axis=1)
+    if w > 0.0:
+        out += w * parts[:, k]
+    return out
+
+
+def test_a_chunks_running_totals_are_the_general_paths_bit_for_bit():
+    from busride.pipeline.passes.windowing import _Chunk, sos_and_zi
+
+    rng = np.random.default_rng(11)
+    _, zi_unit = sos_and_zi(750.0)
+    for trial in range(1500):
+        n = int(rng.choice([750, 400, 37, 2, 1]))
+        t0, dt = rng.uniform(0, 1e5), 1 / 750
+        settle = t0 - rng.uniform(0, 10) if trial % 3 else t0 + rng.uniform(0, n * dt)   # none / some settling
+        state = np.concatenate((rng.uniform(0, 10, 4), [settle, rng.normal(), 1e-4], (zi_unit * rng.normal()).ravel()))
+        c = _Chunk(t0, dt, 750.0, state, rng.integers(-30000, 30000, n).astype(np.int16))
+        for t in (t0 + rng.uniform(-0.1, n * dt + 0.1), t0 + int(rng.integers(0, n + 1)) * dt):
+            np.testing.assert_array_equal(c.at(t), _at_reference(c, t))
