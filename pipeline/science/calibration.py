@@ -164,9 +164,11 @@ class CalibrationTable:
         values themselves are returned exactly at the bin centres."""
         return self._interp(self.b1, speed_kmh, loglog=True)
 
-    def b2_at(self, speed_kmh: ArrayLike) -> np.ndarray:
+    def b2_at(self, speed_kmh: ArrayLike, b1: np.ndarray | None = None) -> np.ndarray:
+        """The intercept at each speed (0 through the origin, NaN where refused). ``b1``: ``b1_at``
+        of the same speeds, if the caller has it (a table through the origin needs only its NaNs)."""
         if self.b2 is None:
-            return np.where(np.isnan(self.b1_at(speed_kmh)), np.nan, 0.0)
+            return np.where(np.isnan(self.b1_at(speed_kmh) if b1 is None else b1), np.nan, 0.0)
         return self._interp(self.b2, speed_kmh)
 
     def sigma_rel_at(self, speed_kmh: ArrayLike) -> np.ndarray:
@@ -186,8 +188,7 @@ class CalibrationTable:
         calibration's uncertainty carried into every IRI). Tables without it are unchanged, bit for bit."""
         bri = np.asarray(bri, dtype=float)
         b1 = self.b1_at(speed_kmh)
-        # b2_at, without interpolating b1 a second time for a table through the origin
-        b2 = np.where(np.isnan(b1), np.nan, 0.0) if self.b2 is None else self._interp(self.b2, speed_kmh)
+        b2 = self.b2_at(speed_kmh, b1)
         iri = np.maximum((bri - b2) / b1, 0.0)
         iri = np.where(np.isnan(b1) | np.isnan(bri), np.nan, iri)
         rel = self.sigma_rel_at(speed_kmh)

@@ -32,9 +32,7 @@ class PackedChunkBuilder(ChunkBuilder):
 
     def add_message(self, message: Message) -> None:
         t = message.log_time
-        if self.num_messages == 0:
-            self.message_start_time = t
-        elif t < self.message_start_time:
+        if self.num_messages == 0 or t < self.message_start_time:
             self.message_start_time = t
         if t > self.message_end_time:
             self.message_end_time = t
