@@ -10,7 +10,7 @@ gains — runs for the tree at REV (a temporary ``git worktree``, removed afterw
 tree *at the same time*, one per core, ``--pairs`` times; each pair's ratio cancels the machine's
 drift. Prints user + system CPU of each run, the ratio per pair and their median, and checks that
 both stores hold the same passes (an optimisation must not change results: a difference is
-reported, and the exit status is 1).
+reported, and the exit status is 1; ``--compare usable`` checks the usable passes only).
 
 The worktree imports itself, not this tree: the venv's editable install maps ``busride.pipeline``
 etc. to this checkout, so the worktree gets a ``sitecustomize.py`` that points that mapping at it
@@ -65,10 +65,11 @@ def _cpu(p: subprocess.Popen) -> float:
     return ru.ru_utime + ru.ru_stime
 
 
-def _passes(db: Path) -> list[tuple]:
+def _passes(db: Path, usable_only: bool = False) -> list[tuple]:
     with sqlite3.connect(db) as c:
         cols = [r[1] for r in c.execute("PRAGMA table_info(passes)") if r[1] != "updated_at"]
-        return sorted(c.execute(f"SELECT {', '.join(cols)} FROM passes").fetchall())
+        where = " WHERE flags = ''" if usable_only else ""
+        return sorted(c.execute(f"SELECT {', '.join(cols)} FROM passes{where}").fetchall())
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -79,6 +80,9 @@ def main(argv: list[str] | None = None) -> int:
                     help="a `busride demo --out DIR` folder (its archive/, network.net, calibration.json)")
     ap.add_argument("--pairs", type=int, default=3, help="runs of each tree, side by side (default 3)")
     ap.add_argument("--json", type=Path, help="also write the figures here")
+    ap.add_argument("--compare", choices=("all", "usable"), default="all",
+                    help="which passes must be identical: all (default) or the usable ones only (a change that "
+                         "leaves the flagged passes' values out on purpose)")
     a = ap.parse_args(argv)
     for need in ("archive", "network.net", "calibration.json"):
         if not (a.demo / need).exists():
@@ -97,7 +101,8 @@ def main(argv: list[str] | None = None) -> int:
                 stores = {k: Path(tmp) / f"{k}{i}.sqlite" for k in ("base", "head")}
                 procs = {"base": _start(tree, a.demo, stores["base"]), "head": _start(REPO, a.demo, stores["head"])}
                 cpu = {k: _cpu(p) for k, p in procs.items()}
-                same = _passes(stores["base"]) == _passes(stores["head"])
+                usable = a.compare == "usable"
+                same = _passes(stores["base"], usable) == _passes(stores["head"], usable)
                 rows.append({"base_cpu_s": cpu["base"], "head_cpu_s": cpu["head"], "ratio": cpu["head"] / cpu["base"],
                              "same_passes": same})
                 print(f"pair {i + 1}: {a.base} {cpu['base']:.1f} s, this tree {cpu['head']:.1f} s of CPU, "
@@ -107,7 +112,8 @@ def main(argv: list[str] | None = None) -> int:
     ratios = [r["ratio"] for r in rows]
     med = statistics.median(ratios)
     print(f"this tree ÷ {a.base}: median {med:.3f} ({(med - 1) * 100:+.1f} %), range {min(ratios):.3f}–{max(ratios):.3f} "
-          f"over {len(rows)} pairs; passes {'identical' if all(r['same_passes'] for r in rows) else 'DIFFER'}")
+          f"over {len(rows)} pairs; {'usable ' if a.compare == 'usable' else ''}passes "
+          f"{'identical' if all(r['same_passes'] for r in rows) else 'DIFFER'}")
     if a.json:
         a.json.write_text(json.dumps({"base": a.base, "pairs": rows, "median_ratio": med}, indent=1))
     return 0 if all(r["same_passes"] for r in rows) else 1

@@ -152,7 +152,8 @@ _EST_PASS = [
     _C("iri_ratio_m_per_km", "m/km", "the paper's ratio IRI = BRI / b1(v) by the calibration table (log-log in v)", 2),
     _C("iri_ratio_sigma_m_per_km", "m/km", "1-σ uncertainty of the ratio IRI", 2),
     _C("iri_reconstruction_m_per_km", "m/km", "IRI of the golden car on the road profile reconstructed from the seat "
-       "signal (empty: the record could not be reconstructed)", 2),
+       "signal (empty: a flagged pass, whose reconstruction is not computed, or a record that could not be "
+       "reconstructed)", 2),
     _C("iri_reconstruction_sigma_m_per_km", "m/km", "1-σ uncertainty of the reconstruction IRI", 2),
 ]
 _EST_SEG = [

@@ -53,8 +53,8 @@ from scipy import signal
 
 from busride.pipeline.passes._science import MIN_FS_HZ, PAPER_TABLE8, SETTLE_S, dc_len, lta_class, ride_quality_class, sos_and_zi
 from busride.pipeline.passes.pass_ import FlagRules, Pass, order_flags
-from busride.pipeline.science.estimators import (DEFAULT_ESTIMATOR, TRAIL_M, PassSignal, RatioEstimator, ReconstructionEstimator,
-                                                 check_estimator)
+from busride.pipeline.science.estimators import (DEFAULT_ESTIMATOR, NAN_ESTIMATE, TRAIL_M, PassSignal, RatioEstimator,
+                                                 ReconstructionEstimator, check_estimator)
 from busride.storage.segments.model import time_key_ns
 
 MAX_GPS_WAIT_S = 3600.0  # acceleration kept at most this long waiting for a lagging GPS stream
@@ -558,10 +558,6 @@ class Windowing:
         speed_kmh = speed_mps * 3.6
         bus_type = self.bus_types.get(st.bus_id, self.default_bus_type)
         table = self.tables.get(bus_type) or self.tables.get("default") or PAPER_TABLE8
-        sig = self._signal(st, ta, tb, bri, speed_kmh, speed_sd * 3.6, self._trail_s(c))
-        ratio = RatioEstimator(table).estimate(sig)
-        recon = self.reconstruction.estimate(sig)
-        iri, sigma = recon if self.estimator == "reconstruction" else ratio
 
         se, sx = float(getattr(c, "sigma_enter_s", 0.0) or 0.0), float(getattr(c, "sigma_exit_s", 0.0) or 0.0)
         sigma_t = math.hypot(se, sx)
@@ -588,6 +584,14 @@ class Windowing:
             flags.add("poor_gps")
         if not bool(getattr(c, "complete", True)) or coverage < r.min_coverage:
             flags.add("partial_coverage")
+        ratio = RatioEstimator(table).estimate(PassSignal(bri_m_s2=bri, speed_kmh=speed_kmh, speed_sd_kmh=speed_sd * 3.6))
+        # The profile reconstruction — with its record, two thirds of a pass's CPU — only for a usable
+        # pass: a flagged one never reaches the map, the fleet fit or the accuracy rows (docs/map.md).
+        if flags:
+            recon = NAN_ESTIMATE
+        else:
+            recon = self.reconstruction.estimate(self._signal(st, ta, tb, bri, speed_kmh, speed_sd * 3.6, self._trail_s(c)))
+        iri, sigma = recon if self.estimator == "reconstruction" else ratio
         return Pass(
             segment_id=str(c.segment_id), bus_id=st.bus_id, t_enter_ns=time_key_ns(ta), t_exit_ns=time_key_ns(tb),
             bus_type=bus_type, speed_kmh=speed_kmh, speed_sd_kmh=speed_sd * 3.6, coverage=coverage, gps_quality=gq,

@@ -45,7 +45,8 @@ def test_replay_of_a_realistic_demo_takes_its_pipeline_settings(tmp_path: Path):
     other = sqlite3.connect(plain).execute(_PASSES).fetchall()
     assert live and again == live and [r[:5] for r in other] == [r[:5] for r in live]
     recon = [(a[5], c[5]) for a, c in zip(live, other) if a[5] is not None and c[5] is not None]
-    assert len(recon) > 0.8 * len(live)
+    usable = sqlite3.connect(demo / "segments.sqlite").execute("SELECT COUNT(*) FROM passes WHERE flags = ''").fetchone()[0]
+    assert len(recon) > 0.8 * usable   # the reconstruction runs on usable passes only (docs/estimators.md)
     # the seat read as if over the rear axle: the reconstruction ≈ 16 % low (docs/estimators.md)
     plain_rel = sorted(c / a - 1 for a, c in recon)
     assert plain_rel[len(plain_rel) // 2] < -0.05

@@ -264,6 +264,34 @@ def test_a_gap_inside_the_pass_means_no_reconstruction_not_a_guess():
     assert p.estimator == "ratio" and p.iri_m_per_km == p.iri_ratio_m_per_km > 0
 
 
+def test_a_flagged_pass_gets_the_ratio_but_no_reconstruction():
+    """The reconstruction runs for usable passes only (docs/estimators.md): the same record, one
+    crossing clean and one marked incomplete, gives the clean one its reconstruction and the flagged
+    one the same BRI and ratio IRI, with the reconstruction (the default estimator's IRI) empty."""
+    t0 = 1_700_000_000.0
+    t, x, acc, v, _ = _bus_over_profile(lambda _x: 9.0, length_m=400.0)
+    fs = 750.0
+    tg = np.arange(0.0, t[-1], 1.0)
+
+    def build(complete: bool):
+        w = Windowing()
+        w.add_gps("b", t0 + tg, np.full(tg.size, v), 1.0)
+        w.add_crossings([Crossing("b", "s0", t0 + 100.0 / v, t0 + 200.0 / v, 0.05, 0.05, v, 11, 1.0, complete)])
+        for k, i in enumerate(range(0, acc.size, 750)):
+            w.add_accel("b", t0 + t[i], fs, acc[i:i + 750], seq=k + 1)
+        (p,) = w.flush()
+        return p
+
+    clean, flagged = build(True), build(False)
+    assert clean.flags == () and math.isfinite(clean.iri_reconstruction_m_per_km)
+    assert clean.iri_m_per_km == clean.iri_reconstruction_m_per_km
+    assert flagged.flags == ("partial_coverage",)
+    assert math.isnan(flagged.iri_reconstruction_m_per_km) and math.isnan(flagged.iri_reconstruction_sigma)
+    assert math.isnan(flagged.iri_m_per_km) and flagged.lta_class == ""
+    assert (flagged.bri_m_s2, flagged.iri_ratio_m_per_km, flagged.iri_ratio_sigma) == \
+        (clean.bri_m_s2, clean.iri_ratio_m_per_km, clean.iri_ratio_sigma)
+
+
 def test_the_reconstruction_does_not_depend_on_arrival_order():
     """Live, GPS trails the acceleration by a few seconds; a replay may deliver either first. The
     pass's record is a fixed window and it waits for the GPS that places it: the same values."""
