@@ -4,8 +4,9 @@ Ingest delivers validated messages one at a time (in order per stream) as typed 
 (`busride.wire.AccelChunk` / `GpsFix`). Handing them on one by one costs a Python call chain per 0.2 s block per bus; collecting them for up to ``period_s`` and
 calling `PipelineStage.on_messages(batch)` filters all buses' blocks in one W_k call and pushes all
 GPS fixes to the matcher at once — about 2.4× the throughput per core (docs/performance.md) and,
-because the stage works in event time, the same passes (tests/app/test_demo.py compares a batched live
-run with a message-by-message replay of its archive).
+because the stage works in event time, the same passes (tests/app/test_demo.py compares a live run with a
+replay of its archive, which batches 2 000 records at a time; tests/app/test_reprocess.py the stage fed
+one by one and in batches of 700–5 000).
 
 A gap flushes what is buffered first, so the pipeline sees data and gaps in arrival order.
 

@@ -1,8 +1,8 @@
 """Re-process archives through the pipeline in-process (`busride replay … --pipeline`).
 
 The archive holds the received wire bytes unchanged, so feeding its messages (event-time order,
-the same decoder, the same typed records as live ingest hands on) through a fresh `PipelineStage`
-reproduces the live segment store and map.
+the same decoder, the same typed records as live ingest hands on, in batches as the live hand-off
+does) through a fresh `PipelineStage` reproduces the live segment store and map.
 This module is wiring: ingest's replay reader on one side, the pipeline on the other.
 """
 
@@ -11,6 +11,11 @@ from __future__ import annotations
 import sys
 from pathlib import Path
 from typing import Any, Iterable, Mapping
+
+#: Records handed to the stage per call, in event-time order: one W_k call for all buses' blocks and one
+#: matcher push per batch, as the live hand-off does (busride/app/handoff.py); the passes are the same
+#: whatever the batching (tests/app/test_reprocess.py), the replay ≈ twice as fast as one by one.
+REPLAY_BATCH = 2000
 
 
 def reprocess(files: Iterable[Path], filters: Any, network: Any, calibration_tables: Mapping[str, Any], store_path: Path | str,
@@ -34,13 +39,19 @@ def reprocess(files: Iterable[Path], filters: Any, network: Any, calibration_tab
         stage = PipelineStage(network, calibration_tables, store, **dict(estimator_settings or {}))
         n = 0
         stopped_by = None
+        batch: list[Any] = []
         for d in tqdm(iter_replay(list(files), filters), desc="replay → pipeline", unit="msg", file=sys.stderr,
                       disable=not progress):
             if stop is not None and stop.is_set():
                 stopped_by = stop.signal_name
                 break
-            stage.on_message(d.record)  # the typed record, as live ingest hands it on
+            batch.append(d.record)  # the typed record, as live ingest hands it on
             n += 1
+            if len(batch) >= REPLAY_BATCH:
+                stage.on_messages(batch)
+                batch = []
+        if batch:
+            stage.on_messages(batch)
         stage.flush()
         alarms: list[str] = []
         if fleet_gains:

@@ -2,7 +2,7 @@
 used (its summary.json ``pipeline``: estimator, sensor noise, the seat's position on the bus) the
 replayed passes equal the live ones; without them the reconstruction reads otherwise — the options
 are needed, not decoration. And the pipeline gives the same passes whatever the batching of its input
-(one by one in event order as a replay, or minutes of traffic at once as live after a stall)."""
+(one by one in event order, in batches as a replay, or minutes of traffic at once as live after a stall)."""
 
 from __future__ import annotations
 
