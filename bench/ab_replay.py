@@ -115,7 +115,7 @@ def main(argv: list[str] | None = None) -> int:
           f"over {len(rows)} pairs; {'usable ' if a.compare == 'usable' else ''}passes "
           f"{'identical' if all(r['same_passes'] for r in rows) else 'DIFFER'}")
     if a.json:
-        a.json.write_text(json.dumps({"base": a.base, "pairs": rows, "median_ratio": med}, indent=1))
+        a.json.write_text(json.dumps({"base": a.base, "compare": a.compare, "pairs": rows, "median_ratio": med}, indent=1))
     return 0 if all(r["same_passes"] for r in rows) else 1
 
 

@@ -586,7 +586,7 @@ class Windowing:
             flags.add("partial_coverage")
         ratio = RatioEstimator(table).estimate(PassSignal(bri_m_s2=bri, speed_kmh=speed_kmh, speed_sd_kmh=speed_sd * 3.6))
         # The profile reconstruction — with its record, two thirds of a pass's CPU — only for a usable
-        # pass: a flagged one never reaches the map, the fleet fit or the accuracy rows (docs/map.md).
+        # pass: a flagged one never reaches the map, the fleet fit or the accuracy rows (docs/estimators.md).
         if flags:
             recon = NAN_ESTIMATE
         else:
